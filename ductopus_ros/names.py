@@ -90,3 +90,8 @@ TOPIC_QOS = {
     JOY: QOS_SENSOR,
     RC_JOY: QOS_SENSOR,
 }
+
+# --- tooling --------------------------------------------------------------------------------
+#: interface_echo republishes every message it receives on ECHO_IN/<Type> to ECHO_OUT/<Type>.
+ECHO_IN = "echo/in"
+ECHO_OUT = "echo/out"

@@ -16,5 +16,5 @@ uint64 command_retries      # COMMAND_LONG retransmissions
 uint64 command_failures     # commands given up after the retry limit
 uint64 actuator_frames_sent # SET_ACTUATOR_CONTROL_TARGET frames sent
 bool signing                # MAVLink 2 signing enabled
-uint8 board_system_id
+uint8 board_system_id      # MAVLink system id of the board (0: none seen yet)
 float32[8] magnet_duty_reported  # 0..1 per slot as the board reports (SERVO_OUTPUT_RAW), NaN unknown
