@@ -33,6 +33,7 @@ JOY = "joy"                            # sensor_msgs/Joy (ROS joy driver default
 RC_JOY = "rc/joy"                      # sensor_msgs/Joy from the board's RC receiver
 DIAGNOSTICS = "/diagnostics"           # diagnostic_msgs/DiagnosticArray
 CLOCK = "/clock"                       # rosgraph_msgs/Clock
+PILOT_LOST = "teleop/pilot_lost"       # std_msgs/Bool (latched): the teleop lost its Joy stream
 
 # --- services -----------------------------------------------------------------------------
 ARM = "control/arm"                    # std_srvs/SetBool
@@ -89,6 +90,7 @@ TOPIC_QOS = {
     SIM_LOADS: QOS_LATCHED,
     JOY: QOS_SENSOR,
     RC_JOY: QOS_SENSOR,
+    PILOT_LOST: QOS_LATCHED,
 }
 
 # --- tooling --------------------------------------------------------------------------------
