@@ -34,6 +34,7 @@ RC_JOY = "rc/joy"                      # sensor_msgs/Joy from the board's RC rec
 DIAGNOSTICS = "/diagnostics"           # diagnostic_msgs/DiagnosticArray
 CLOCK = "/clock"                       # rosgraph_msgs/Clock
 PILOT_LOST = "teleop/pilot_lost"       # std_msgs/Bool (latched): the teleop lost its Joy stream
+SCENARIO_EVENT = "scenario/event"      # std_msgs/String, JSON: scenario_runner stage/attach/refusal markers
 
 # --- services -----------------------------------------------------------------------------
 ARM = "control/arm"                    # std_srvs/SetBool
@@ -91,6 +92,7 @@ TOPIC_QOS = {
     JOY: QOS_SENSOR,
     RC_JOY: QOS_SENSOR,
     PILOT_LOST: QOS_LATCHED,
+    SCENARIO_EVENT: QOS_RELIABLE,
 }
 
 # --- tooling --------------------------------------------------------------------------------
