@@ -1,0 +1,243 @@
+"""mavlink_bridge: the ROS side of the MAVLink 2 link to the flight board (issue 7, paper Sec. II).
+
+Thin wiring around :class:`ductopus_ros.core.mavlink_link.MavlinkLink`:
+
+* ``actuators/command`` (ActuatorCommand) -> one SET_ACTUATOR_CONTROL_TARGET each, sent inside the
+  callback (no queue; the subscription keeps only the latest sample).
+* ``slots/magnets`` (MagnetCommand, latched) -> per-slot COMMAND_LONG with ACK/retry.
+* ``mocap/pose`` (PoseStamped, ENU/FLU) -> ATT_POS_MOCAP (NED/FRD, w-first, capture time).
+* ``control/eso`` mode: entering ARMED arms the board; DISARMED or EMERGENCY sends the zero-rotor
+  target at once and COMPONENT_ARM_DISARM (forced on EMERGENCY). FAILSAFE keeps the rotors: the
+  controller is still flying the level, ramped-down descent.
+* out: ``board/status`` (BoardStatus), ``rc/joy`` (sensor_msgs/Joy), ``/diagnostics``;
+  STATUSTEXT goes to the ROS log.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from sensor_msgs.msg import Joy
+
+from ductopus_interfaces.msg import ActuatorCommand, BoardStatus, EsoState, MagnetCommand
+
+from .. import names, node_util
+from ..core import frames
+from ..core.mavlink_link import (SLOT_FAULT, BridgeParams, MavlinkLink, SigningKeyError,
+                                 load_signing_key, stamp_to_usec)
+from ..core.params import ParameterError
+
+OK, WARN, ERROR = 0, 1, 2
+_FLYING = (EsoState.MODE_ARMED, EsoState.MODE_FAILSAFE)
+
+
+class MavlinkBridge(Node):
+    def __init__(self) -> None:
+        super().__init__("mavlink_bridge")
+        self.params = node_util.declare_dataclass(self, BridgeParams)
+        p = self.params.link
+        key = None
+        if p.signing_key_file:
+            try:
+                key = load_signing_key(p.signing_key_file)
+            except SigningKeyError as exc:
+                raise ParameterError(f"link.signing_key_file: {exc}") from exc
+        self.link = MavlinkLink(p, self.params.maps, signing_key=key)
+        self.link.open(time.monotonic())
+        self._handle_events(self.link.poll(time.monotonic()))
+
+        self.pub_status = self.create_publisher(BoardStatus, names.BOARD_STATUS,
+                                                names.TOPIC_QOS[names.BOARD_STATUS])
+        self.pub_joy = self.create_publisher(Joy, names.RC_JOY, names.TOPIC_QOS[names.RC_JOY])
+        self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
+        self.create_subscription(ActuatorCommand, names.ACTUATORS, self._on_actuators,
+                                 names.TOPIC_QOS[names.ACTUATORS])
+        self.create_subscription(MagnetCommand, names.MAGNETS, self._on_magnets,
+                                 names.TOPIC_QOS[names.MAGNETS])
+        self.create_subscription(EsoState, names.ESO, self._on_eso, names.TOPIC_QOS[names.ESO])
+        if self.params.forward_mocap:
+            self.create_subscription(PoseStamped, names.MOCAP_POSE, self._on_pose,
+                                     names.TOPIC_QOS[names.MOCAP_POSE])
+        self._mode: int | None = None
+        self._rotors_enabled = True
+        self._rejected_inputs = 0
+        self._last_magnet_seq: int | None = None
+        self._pending_adopt = False
+        self.create_timer(1.0 / self.params.poll_rate_hz, self._poll)
+        self.create_timer(1.0 / self.params.status_rate_hz, self._publish_status)
+        self.create_timer(1.0 / self.params.diagnostics_rate_hz, self._diagnostics)
+        self.get_logger().info(
+            f"mavlink_bridge: {p.connection} (baud {p.baud}) as {p.system_id}/{p.component_id} -> "
+            f"board {p.target_system}/{p.target_component}, magnets by {self.params.maps.magnets.method}, "
+            f"signing {'required' if p.require_signing else ('on' if key else 'off')}")
+
+    # --- inputs ---------------------------------------------------------------------------------
+    def _on_actuators(self, msg: ActuatorCommand) -> None:
+        now = time.monotonic()
+        usec = stamp_to_usec(msg.header.stamp.sec, msg.header.stamp.nanosec) or int(time.time() * 1e6)
+        if not (msg.armed and self._rotors_enabled):
+            self.link.send_zero_rotors(usec, now)
+            return
+        self.link.send_actuators(msg.rotor_speed, msg.vane_angle, usec, now)
+
+    def _on_magnets(self, msg: MagnetCommand) -> None:
+        duty = list(msg.duty)
+        if not all(math.isfinite(d) for d in duty):
+            self._rejected_inputs += 1
+            self.get_logger().error(f"MagnetCommand {msg.sequence} has a non-finite duty {duty}: "
+                                    "dropped (magnets unchanged)")
+            return
+        self._last_magnet_seq = msg.sequence
+        self.link.set_magnets(duty, time.monotonic())
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        p, q = msg.pose.position, msg.pose.orientation
+        values = (p.x, p.y, p.z, q.w, q.x, q.y, q.z)
+        if not all(math.isfinite(v) for v in values) or (q.w * q.w + q.x * q.x + q.y * q.y
+                                                         + q.z * q.z) < 1e-6:
+            self._rejected_inputs += 1
+            return
+        pos_ned, q_ned = frames.enu_flu_to_ned_frd((p.x, p.y, p.z), (q.w, q.x, q.y, q.z))
+        usec = stamp_to_usec(msg.header.stamp.sec, msg.header.stamp.nanosec)
+        self.link.send_mocap(usec, q_ned, pos_ned, time.monotonic())
+
+    def _on_eso(self, msg: EsoState) -> None:
+        mode, was = int(msg.mode), self._mode
+        if mode == was:
+            return
+        self._mode = mode
+        now = time.monotonic()
+        if mode in _FLYING:
+            self._rotors_enabled = True
+            if was is None and mode == EsoState.MODE_ARMED:
+                self._adopt_armed(now)
+            elif was not in _FLYING:
+                self.get_logger().info("controller armed: arming the board")
+                self.link.arm(True, now)
+            return
+        # DISARMED or EMERGENCY: rotors to zero at once, then disarm the board
+        self._rotors_enabled = False
+        self.link.send_zero_rotors(int(time.time() * 1e6), now)
+        emergency = mode == EsoState.MODE_EMERGENCY
+        if was is not None or self.link.armed:
+            self.get_logger().warning(f"controller mode {mode}: zero rotors, "
+                                      f"{'force-' if emergency else ''}disarming the board")
+            self.link.arm(False, now, force=emergency)
+
+    def _adopt_armed(self, now: float) -> None:
+        """First ESO sample after a (re)start says ARMED: never start rotors by surprise."""
+        if self.link.armed or self.params.rearm_on_restart:
+            self.link.arm(True, now)
+            return
+        self.get_logger().warning(
+            "controller is ARMED but the board is not (yet) reported armed: not arming it; "
+            "disarm and re-arm through control/arm (or set rearm_on_restart)")
+        self._pending_adopt = True
+
+    # --- link -----------------------------------------------------------------------------------
+    def _poll(self) -> None:
+        now = time.monotonic()
+        self._handle_events(self.link.poll(now))
+        if self._pending_adopt and self.link.armed:
+            self._pending_adopt = False  # the board is armed after all: nothing to do
+
+    def _handle_events(self, events) -> None:
+        log = self.get_logger()
+        for e in events:
+            if e.kind == "rc":
+                if self.params.publish_rc:
+                    self._publish_joy(e.rc)
+            elif e.kind == "statustext":
+                sev = e.severity
+                text = f"board: {e.text}"
+                if sev <= 3:
+                    log.error(text)
+                elif sev == 4:
+                    log.warning(text)
+                elif sev <= 6:
+                    log.info(text)
+                else:
+                    log.debug(text)
+            elif e.severity <= 3:
+                log.error(e.text)
+            elif e.severity == 4:
+                log.warning(e.text, throttle_duration_sec=5.0)
+            else:
+                log.info(e.text)
+
+    def _publish_joy(self, sample) -> None:
+        msg = Joy()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = "rc"
+        msg.axes = [float(a) for a in sample.axes]
+        msg.buttons = [int(b) for b in sample.buttons]
+        self.pub_joy.publish(msg)
+
+    def _publish_status(self) -> None:
+        s = self.link.status(time.monotonic())
+        msg = BoardStatus()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.link_up = s.link_up
+        msg.armed = bool(s.armed)
+        msg.battery_voltage = s.battery_voltage
+        msg.battery_current = s.battery_current
+        msg.battery_remaining = s.battery_remaining
+        msg.rtt = s.rtt_s
+        msg.heartbeat_age = s.heartbeat_age_s if math.isfinite(s.heartbeat_age_s) else math.nan
+        msg.received = s.received
+        msg.dropped = s.dropped
+        msg.bad_frames = s.bad_frames
+        msg.signature_rejected = s.signature_rejected
+        msg.command_retries = s.command_retries
+        msg.command_failures = s.command_failures
+        msg.actuator_frames_sent = s.actuator_frames_sent
+        msg.signing = s.signing
+        msg.board_system_id = s.board_system_id
+        duty = list(s.magnet_duty_reported)[:8]
+        msg.magnet_duty_reported = duty + [math.nan] * (8 - len(duty))
+        self.pub_status.publish(msg)
+
+    def _diagnostics(self) -> None:
+        s = self.link.status(time.monotonic())
+        faults = [i + 1 for i, st in enumerate(s.magnet_states) if st == SLOT_FAULT]
+        if not s.transport_open:
+            level, text = ERROR, f"transport {self.params.link.connection} closed (reopening)"
+        elif not s.link_up:
+            level, text = ERROR, "no board heartbeat"
+        elif faults:
+            level, text = ERROR, f"magnet command not confirmed on slot(s) {faults}"
+        elif s.signature_rejected or s.bad_frames:
+            level, text = WARN, "link up; bad or unsigned frames seen"
+        else:
+            level, text = OK, "link up"
+        values = {
+            "connection": self.params.link.connection, "link_up": s.link_up, "armed": s.armed,
+            "rtt_ms": f"{s.rtt_s * 1e3:.2f}", "heartbeat_age_s": f"{s.heartbeat_age_s:.2f}",
+            "received": s.received, "dropped": s.dropped, "bad_frames": s.bad_frames,
+            "signature_rejected": s.signature_rejected, "signing": s.signing,
+            "command_retries": s.command_retries, "command_failures": s.command_failures,
+            "actuator_frames_sent": s.actuator_frames_sent,
+            "actuator_frames_skipped": s.actuator_frames_skipped, "reconnects": s.reconnects,
+            "rejected_inputs": self._rejected_inputs, "controller_mode": self._mode,
+            "battery_voltage": s.battery_voltage,
+        }
+        for i, st in enumerate(s.magnet_states):
+            values[f"slot{i + 1}"] = f"{st} duty={s.magnet_duty_reported[i]:.2f}"
+        node_util.publish_diagnostics(self, self.pub_diag, [
+            node_util.diagnostic_status(self, level, text, values)])
+
+    def close(self) -> None:
+        """Shutdown: close the transport. Nothing is commanded: the board's watchdog stops the
+        rotors when the actuator targets stop, and the magnets stay as they are."""
+        self.link.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    return node_util.run(MavlinkBridge, args=args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
