@@ -99,3 +99,5 @@ TOPIC_QOS = {
 #: interface_echo republishes every message it receives on ECHO_IN/<Type> to ECHO_OUT/<Type>.
 ECHO_IN = "echo/in"
 ECHO_OUT = "echo/out"
+#: Test bench (paper Sec. VI-A): the 6-axis F/T sensor under the inverted vehicle, sensor frame.
+BENCH_WRENCH = "bench/wrench"          # geometry_msgs/WrenchStamped (identify tool default)
