@@ -32,7 +32,7 @@
     eso_filter_time_constant_s: 0.15   # [s] first-order low-pass of the 200 Hz roll/pitch disturbance
                                    # torque; a load step is 99 % through after 4.6 T = 0.7 s
     settle_time_s: 0.4             # [s] filtered torque steady this long before a step is evaluated
-    settle_tolerance_n_m: 0.003    # [N m] band that counts as steady (about 1.7 g at 0.175 m)
+    settle_tolerance_n_m: 0.003    # [N m] window half-means may differ this much and count as steady (1.7 g)
     detect_mass_kg: 0.010          # [kg] smallest load step detected (0.017 N m at 0.175 m)
     max_body_rate_rad_s: 0.6       # [rad/s] no evaluation during manoeuvres (ESO rate estimate)
     azimuth_tolerance_deg: 30.0    # [deg] torque direction vs slot direction to attribute a step

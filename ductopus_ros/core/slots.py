@@ -109,8 +109,9 @@ class SlotManagerParams:
         "signal is noisy); 99 % of a step after 4.6 time constants", lo=0.0, lo_open=True, hi=5.0)
     settle_time_s: float = spec(0.4, "s", "the filtered torque must stay within the settle "
                                 "tolerance this long before a step is evaluated", lo=0.0, hi=10.0)
-    settle_tolerance_n_m: float = spec(0.003, "N m", "band of the filtered torque over the settle "
-                                       "time that counts as settled", lo=0.0, lo_open=True)
+    settle_tolerance_n_m: float = spec(0.003, "N m", "largest change between the means of the "
+                                       "two halves of the settle window that counts as steady",
+                                       lo=0.0, lo_open=True)
     detect_mass_kg: float = spec(0.010, "kg", "smallest load step detected (torque step "
                                  "m g (l_p + l_3)); smaller changes are tracked as drift",
                                  lo=0.0, lo_open=True)
@@ -290,9 +291,9 @@ class TorqueStepDetector:
     The filtered torque tau_f follows tau_f += (1 - exp(-dt/T)) (tau - tau_f) with T =
     ``eso_filter_time_constant_s`` and dt from the sample stamps (so it works on sim time and at
     any ESO rate). tau_f is *settled* when it stayed within ``settle_tolerance_n_m`` for
-    ``settle_time_s`` and the body rates are small. A settled value that differs from the
-    baseline (the last settled value) by more than the detection threshold is a
-    :class:`TorqueStep`; smaller differences are drift, followed slowly. Disarming or a gap in the
+    ``settle_time_s`` (slope test on the window means) and the body rates are small. A settled
+    window mean that differs from the baseline (the last settled level) by more than the
+    detection threshold is a :class:`TorqueStep`; smaller differences are drift, followed slowly. Disarming or a gap in the
     samples restarts everything (a baseline is only valid in one continuous flight).
     """
 
@@ -349,13 +350,14 @@ class TorqueStepDetector:
         self._window.append((s.t_s, self.filtered.copy()))
         while self._window and s.t_s - self._window[0][0] > self.p.settle_time_s:
             self._window.popleft()
-        if not self._settled(s):
+        level = self._settled(s)
+        if level is None:
             return None
         if self.baseline is None:
-            self.baseline = self.filtered.copy()
+            self.baseline = level
             self.mass_baseline = self.mass_filtered
             return None
-        delta = self.filtered - self.baseline
+        delta = level - self.baseline
         if float(np.hypot(*delta)) < self.threshold_n_m:
             b = min(dt / self.p.baseline_time_constant_s, 1.0)
             self.baseline = self.baseline + b * delta
@@ -364,17 +366,28 @@ class TorqueStepDetector:
                                       else self.mass_baseline + b * (self.mass_filtered - self.mass_baseline))
             return None
         dm = self.mass_filtered - self.mass_baseline
-        self.baseline = self.filtered.copy()
+        self.baseline = level
         self.mass_baseline = self.mass_filtered
         return TorqueStep(s.t_s, (float(delta[0]), float(delta[1])), float(dm))
 
-    def _settled(self, s: EsoSample) -> bool:
+    def _settled(self, s: EsoSample) -> np.ndarray | None:
+        """Mean of the filtered torque over the settle window if it is steady, else None.
+
+        Steady: the window spans the settle time, the roll/pitch rates are small, and the means of
+        its two halves differ by at most the tolerance (a slope test that noise does not fool).
+        """
         if not self._window or self._window[-1][0] - self._window[0][0] < 0.95 * self.p.settle_time_s:
-            return False
+            return None
         if max(abs(s.rate_rad_s[0]), abs(s.rate_rad_s[1])) > self.p.max_body_rate_rad_s:
-            return False
+            return None
         values = np.array([v for _, v in self._window])
-        return bool(np.all(values.max(axis=0) - values.min(axis=0) <= self.p.settle_tolerance_n_m))
+        half = len(values) // 2
+        if half < 2:
+            return None
+        first, second = values[:half].mean(axis=0), values[half:].mean(axis=0)
+        if float(np.hypot(*(second - first))) > self.p.settle_tolerance_n_m:
+            return None
+        return values.mean(axis=0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -451,9 +464,10 @@ class SlotManager:
         """Vector sum of r x (0, 0, m g) over the loads (plus ``extra``, minus slots ``without``)."""
         skip = set(without)
         tau = np.zeros(3)
-        for group, m in list(self.loads()) + list(extra):
-            if skip.intersection(group):
-                continue
+        for group, m in self.loads():
+            if not skip.intersection(group):
+                tau += load_torque_frd(m, group, self.geometry, self.g)
+        for group, m in extra:
             tau += load_torque_frd(m, group, self.geometry, self.g)
         return tau
 
