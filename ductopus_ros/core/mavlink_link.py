@@ -52,7 +52,7 @@ from .params import ParameterError, spec  # noqa: E402
 FORCE_DISARM_MAGIC = 21196.0
 #: pymavlink's reason text for a frame whose signature check failed.
 _INVALID_SIGNATURE = "Invalid signature"
-_CONNECTION_PREFIXES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:", "/dev/", "COM")
+_CONNECTION_PREFIXES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:", "/", "COM")
 
 #: Slot command states reported by :meth:`MavlinkLink.magnet_states` (mirrors SlotState.MAGNET_*
 #: only in spirit: the slot manager owns slot states, the link reports the command outcome).
@@ -120,8 +120,9 @@ def drain(conn: Any, max_reads: int = 1000):
     Transport errors propagate (the caller reopens); a parser exception drops the buffer and
     yields None so the caller can count a bad frame.
     """
+    tcp = isinstance(conn, mavutil.mavtcp)
     for _ in range(max_reads):
-        data = conn.recv(4096)
+        data = _recv_tcp(conn) if tcp else conn.recv(4096)
         if not data:
             return
         try:
@@ -132,6 +133,19 @@ def drain(conn: Any, max_reads: int = 1000):
             yield None
             continue
         yield from msgs
+
+
+def _recv_tcp(conn: Any) -> bytes:
+    """TCP read that reports the peer closing (pymavlink's mavtcp only prints it)."""
+    if conn.port is None:
+        raise ConnectionError("TCP socket closed")
+    try:
+        data = conn.port.recv(4096)
+    except BlockingIOError:
+        return b""
+    if not data:
+        raise ConnectionError("TCP peer closed the connection")
+    return data
 
 
 def sequence_gap(last_seq: int, seq: int) -> int:
