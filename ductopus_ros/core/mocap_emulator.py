@@ -28,8 +28,9 @@ class MocapParams:
                                    lo=0.0, hi=0.5)
     position_noise_m: float = spec(0.0002, "m", "white position noise, standard deviation per axis",
                                    lo=0.0, hi=0.1)
-    attitude_noise_rad: float = spec(0.001, "rad",
-                                     "white attitude noise, standard deviation per body axis",
+    attitude_noise_rad: float = spec(0.0001, "rad",
+                                     "white attitude noise, standard deviation per body axis "
+                                     "(ASSUMPTION: 0.006 deg, a well-marked rigid body)",
                                      lo=0.0, hi=0.2)
     dropout_probability: float = spec(0.0, "1", "probability that a frame is lost on the way",
                                       lo=0.0, hi=1.0)

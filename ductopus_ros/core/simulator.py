@@ -433,3 +433,119 @@ class Simulator:
     @property
     def battery_remaining(self) -> float:
         return max(0.0, 1.0 - self.charge_used_ah / self.config.battery.capacity_ah)
+
+
+# ----------------------------------------------------------------------------------------------
+# ROS-free closed loop: the simulator with the project's own controller and allocator
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class ClosedLoopLog:
+    """What :class:`CoreClosedLoop` recorded, one row per control step (numpy arrays)."""
+
+    time_s: np.ndarray
+    roll: np.ndarray
+    pitch: np.ndarray
+    yaw: np.ndarray
+    position_ned: np.ndarray
+    thrust_n: np.ndarray
+    torque_frd: np.ndarray
+    mode: np.ndarray
+
+
+class CoreClosedLoop:
+    """Simulator + :class:`controller.AttitudeController` + :class:`allocation.Allocator`, no ROS.
+
+    The controller steps on every mocap frame as it arrives (the state derived from the frame as
+    mocap_ingest would: ZYX angles, body rates and velocity from consecutive frames) and on a
+    fixed-rate tick between frames (predict-only), fed the allocator's achieved wrench — the
+    node graph's timing, without the middleware. ``use_truth`` feeds the true state instead.
+    """
+
+    def __init__(self, sim: Simulator, controller, allocator, *, control_rate_hz: float = 200.0,
+                 use_truth: bool = False) -> None:
+        self.sim = sim
+        self.controller = controller
+        self.allocator = allocator
+        self.tick_s = 1.0 / control_rate_hz
+        self.use_truth = use_truth
+        self._next_tick = sim.time()
+        self._achieved = None
+        self._prev_frame: MocapFrame | None = None
+        self.control_steps = 0
+        self.measurements = 0
+        self._armed_once = False
+
+    def _sample(self, frame: MocapFrame):
+        from .controller import StateSample
+
+        prev = self._prev_frame
+        self._prev_frame = frame
+        q = np.array(frame.q_ned_frd)
+        rate = (0.0, 0.0, 0.0)
+        vel = (0.0, 0.0, 0.0)
+        if prev is not None and frame.capture_time_s > prev.capture_time_s:
+            dt = frame.capture_time_s - prev.capture_time_s
+            rate = tuple(float(x) for x in F.body_rate_from_quats(prev.q_ned_frd, q, dt))
+            vel = tuple((a - b) / dt for a, b in zip(frame.position_ned, prev.position_ned))
+        roll, pitch, yaw = F.euler_zyx_from_quat(q)
+        return StateSample(frame.capture_time_s, roll, pitch, yaw, rate, frame.position_ned, vel,
+                           frame.tracking_valid)
+
+    def _truth_sample(self):
+        from .controller import StateSample
+
+        st = self.sim.true_state()
+        return StateSample(st.time_s, st.roll, st.pitch, st.yaw, tuple(st.body_rate_frd),
+                           tuple(st.position_ned), tuple(st.velocity_ned), True)
+
+    def run(self, duration_s: float, setpoint, *, arm: bool = True,
+            log: bool = True) -> ClosedLoopLog | None:
+        """Fly ``duration_s`` with a constant ``setpoint`` (controller.Setpoint)."""
+        sim, ctl, alloc = self.sim, self.controller, self.allocator
+        n = int(round(duration_s / sim.dt_s))
+        rows: list[tuple] = []
+        mocap = sim.mocap
+        for _ in range(n):
+            t = sim.time()
+            measurements = []
+            if self.use_truth:
+                if t + 1e-12 >= self._next_tick:
+                    measurements.append(self._truth_sample())
+            elif mocap.pending:
+                measurements = [self._sample(f) for f in sim.pop_mocap()]
+            out = None
+            for m in measurements:
+                out = ctl.step(t, m, setpoint, self._achieved)
+                self.measurements += 1
+                if arm and not self._armed_once and ctl.mode == 0 and m.valid:
+                    self._armed_once = ctl.arm(t)[0]
+                    out = ctl.step(t, None, setpoint, self._achieved)
+            if out is None and t + 1e-12 >= self._next_tick:
+                out = ctl.step(t, None, setpoint, self._achieved)
+            if t + 1e-12 >= self._next_tick:
+                self._next_tick += self.tick_s
+            if arm and not self._armed_once:
+                out = None      # keep the initial condition until the controller is armed
+            if out is not None:
+                self.control_steps += 1
+                res = alloc.allocate(out.thrust_n, out.torque_frd, out.mode in (1, 2))
+                self._achieved = (res.thrust_n, res.torque_frd)
+                sim.set_demand(res)
+                if log:
+                    s = sim.body.s
+                    qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+                    roll, pitch, yaw = F.euler_zyx_from_quat((qw, qx, qy, qz))
+                    p, _ = sim._reference_pose()
+                    rows.append((t, roll, pitch, yaw, p, out.thrust_n, tuple(out.torque_frd),
+                                 out.mode))
+            sim.advance(1)
+        if not log:
+            return None
+        if not rows:
+            z = np.zeros(0)
+            return ClosedLoopLog(z, z, z, z, np.zeros((0, 3)), z, np.zeros((0, 3)), z)
+        cols = list(zip(*rows))
+        return ClosedLoopLog(np.array(cols[0]), np.array(cols[1]), np.array(cols[2]),
+                             np.array(cols[3]), np.array(cols[4]), np.array(cols[5]),
+                             np.array(cols[6]), np.array(cols[7]))
