@@ -226,6 +226,8 @@ class BagRecorder(Node):
         self.skipped: set[str] = set()
         self.errors = 0
         if args.use_sim_time:
+            from rclpy.parameter import Parameter
+            self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, True)])
             clock = self.get_clock()
             self._now = lambda: clock.now().nanoseconds
         else:
