@@ -33,8 +33,11 @@ def test_paper_flight_has_the_papers_stages_and_loads():
     assert [s.name for s in sc.stages()] == ["I", "II", "III", "IV", "V", "VI"]
     masses_g = [round(a.mass_kg * 1e3) for a in sc.attaches()]
     assert masses_g[:4] == [25, 35, 45, 65]           # the paper's loads in order
-    assert len(masses_g) == 8                         # finally every slot carries a load
-    assert sum(masses_g) == 270
+    sets = [s for s in sc.steps if s.kind == "slot_set"]
+    # 65 g is over one magnet's 60 g: it shares two adjacent magnets; then every slot is used
+    assert [s.paired_slot for s in sets] == [0, 0, 0, "suggested", 0, 0, 0]
+    assert sum(2 if s.paired_slot else 1 for s in sets) == 8
+    assert sum(masses_g) == 245
     # every manoeuvre axis is exercised in stage I
     stage1 = sc.steps[:[s.kind for s in sc.steps].index("slot_set")]
     assert {s.axis for s in stage1 if s.kind in S.MANOEUVRES} == set(S.AXES)
@@ -207,6 +210,17 @@ def test_recovery_is_inf_when_still_off_and_zero_when_never_off():
     t = np.linspace(0, 1, 101)
     assert M.recovery_time(t, np.full(101, 0.02), 0.0, 0.01) == math.inf
     assert M.recovery_time(t, np.full(101, 0.001), 0.0, 0.01) == 0.0
+
+
+def test_best_partner_balances_the_pair():
+    geometry = SlotParams()
+    # 45 g already on slot 3 (left side); a 65 g pair based on slot 7 (right side) should take
+    # the neighbour that leaves the smaller worst-axis torque: 6 or 8 are symmetric about the
+    # roll axis, so with an extra 25 g on slot 1 (nose) slot 6 (rear-right) balances it better.
+    loads = [((3,), 0.045), ((1,), 0.025)]
+    assert S.best_partner(7, [2, 4, 5, 6, 7, 8], loads, 0.065, geometry) == 6
+    assert S.best_partner(7, [7, 8], loads, 0.065, geometry) == 8
+    assert S.best_partner(7, [2, 3], loads, 0.065, geometry) == 0
 
 
 def test_vane_authority_fraction():

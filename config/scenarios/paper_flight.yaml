@@ -3,7 +3,7 @@
 # Stage I: take-off and free manoeuvres (attitude steps, doublets and sweeps on all three axes).
 # Stages II-V: at hover a person hands 25, 35, 45 and 65 g loads (10/20/30/50 g weights in the
 # paper's 15 g mounting module) onto the slots the slot manager suggests, each followed by a
-# manoeuvre. Loads are spread round the duct (the paper's recommendation, Sec. IV-B): four adjacent
+# manoeuvre (the 65 g load, over one magnet's ~60 g hold, on two adjacent magnets). Loads are spread round the duct (the paper's recommendation, Sec. IV-B): four adjacent
 # slots would put ~0.2 N m of load torque on a vehicle with 0.12 N m of vane authority, which the
 # slot manager refuses (see unbalanced.yaml). Stage VI: every remaining slot is loaded and the final
 # manoeuvre is flown. One over-capacity request (80 g on one magnet, > the ~60 g hold) is made on
@@ -62,16 +62,16 @@ scenario:
     - sweep: {axis: pitch, amplitude_deg: 5, f0_hz: 0.3, f1_hz: 1.0, duration_s: 3.0}
     - hover: {duration_s: 1.5}
 
-    - stage: {name: V, label: 65 g load (50 g weight + module)}
-    - slot_set: {slot: suggested, mass_g: 65}
+    - stage: {name: V, label: 65 g load (50 g weight + module) on two adjacent magnets}
+    # 65 g is over one magnet's ~60 g hold (Sec. IV): it goes on the suggested slot and the
+    # neighbour that balances best, two magnets holding ~110 g together.
+    - slot_set: {slot: suggested, paired_slot: suggested, mass_g: 65}
     - attach: {mass_g: 65, settle_s: 3.0}
     - doublet: {axis: roll, amplitude_deg: 8, duration_s: 2.0}
     - doublet: {axis: pitch, amplitude_deg: 8, duration_s: 2.0}
     - hover: {duration_s: 1.5}
 
     - stage: {name: VI, label: all remaining slots loaded (25 g each)}
-    - slot_set: {slot: suggested, mass_g: 25}
-    - attach: {mass_g: 25, settle_s: 2.0}
     - slot_set: {slot: suggested, mass_g: 25}
     - attach: {mass_g: 25, settle_s: 2.0}
     - slot_set: {slot: suggested, mass_g: 25}

@@ -79,7 +79,7 @@ class Step:
     f1_hz: float = 0.0
     altitude_m: float = math.nan    # takeoff / land target
     slot: int | str = 0             # slot_set / expect_refusal / release: 1..8, 'suggested' or 'all'
-    paired_slot: int = 0
+    paired_slot: int | str = 0      # 0, an adjacent slot, or 'suggested' (best-balancing neighbour)
     slots: tuple[int, ...] = ()     # attach: explicit slots; () = those of the last slot_set
     mass_kg: float = 0.0
     force: bool = False
@@ -296,13 +296,13 @@ def parse_step(i: int, raw: Any, hover_altitude_m: float) -> Step:
     elif kind in ("slot_set", "expect_refusal"):
         kw["slot"] = _slot(need("slot"), _where(i, kind, "slot"), allow=("suggested",))
         if "paired_slot" in body:
-            pair = _slot(body["paired_slot"], _where(i, kind, "paired_slot"))
-            if isinstance(kw["slot"], int):
+            pair = _slot(body["paired_slot"], _where(i, kind, "paired_slot"), allow=("suggested",))
+            if isinstance(kw["slot"], int) and isinstance(pair, int):
                 s, p = kw["slot"], int(pair)
                 if (s - p) % MAX_SLOT not in (1, MAX_SLOT - 1):
                     raise ScenarioError(
                         f"{_where(i, kind, 'paired_slot')} = {p}: expected a slot adjacent to slot {s}")
-            kw["paired_slot"] = int(pair)
+            kw["paired_slot"] = pair
         kw["mass_kg"] = _mass(body, i, kind)
         force = body.get("force", False)
         if not isinstance(force, bool):
@@ -497,6 +497,33 @@ def pilot_thrust_n(mass_kg: float, gravity_m_s2: float, ref: Reference, altitude
     tilt = max(math.cos(min(abs(roll_rad), gains.max_tilt_rad)) *
                math.cos(min(abs(pitch_rad), gains.max_tilt_rad)), 0.3)
     return max(mass_kg * (gravity_m_s2 + a) / tilt, 0.0)
+
+
+def best_partner(slot: int, free: Sequence[int], loads: Sequence[tuple[Sequence[int], float]],
+                 mass_kg: float, geometry: Any, gravity_m_s2: float = 9.81) -> int:
+    """The free neighbour of ``slot`` that, sharing a load of ``mass_kg`` with it, leaves the
+    smallest worst-axis (roll/pitch) load torque with the ``loads`` already held (0: none free).
+
+    Used for ``paired_slot: suggested`` (a load heavier than one magnet holds, paper Sec. IV:
+    ~60 g on one magnet, ~110 g on two adjacent ones).
+    """
+    import numpy as np
+
+    from .attachment import load_torque_frd
+
+    count = geometry.count
+    base = np.zeros(3)
+    for group, m in loads:
+        base = base + load_torque_frd(m, list(group), geometry, gravity_m_s2)
+    best, best_used = 0, math.inf
+    for k in sorted({(slot % count) + 1, ((slot - 2) % count) + 1}):
+        if k == slot or k not in free:
+            continue
+        tau = base + load_torque_frd(mass_kg, [slot, k], geometry, gravity_m_s2)
+        used = max(abs(float(tau[0])), abs(float(tau[1])))
+        if used < best_used - 1e-12:
+            best, best_used = k, used
+    return best
 
 
 def with_steps(base: Scenario, steps: Sequence[Step], name: str | None = None) -> Scenario:

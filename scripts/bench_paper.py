@@ -1,0 +1,296 @@
+#!/usr/bin/env python3
+"""Control quality on the paper's flight: LADRC vs the PID baseline, in the core simulator (no ROS).
+
+    scripts/bench_paper.py [--scenario config/scenarios/paper_flight.yaml] [--json out.json]
+
+Flies the same scenario file the demo flies (``core.scenario`` time-line) in a ROS-free closed loop
+made of the very classes the nodes run: :class:`core.simulator.Simulator` (plant, actuator lags,
+payloads, magnets, mocap emulation at 120 Hz with latency and noise), :class:`core.controller.
+AttitudeController` (LADRC or PID, altitude hold), :class:`core.allocation.Allocator` and
+:class:`core.slots.SlotManager` (balance/capacity checks, slot suggestions, hit-and-hold duties).
+The controller steps on every mocap frame at its arrival and on a 200 Hz tick between frames, fed
+the allocator's achieved wrench, as in the node graph.
+
+Prints, per controller, the per-attach peak deviation and recovery time and the IAE, then the
+ratios PID / LADRC (goal: LADRC at least 2x better). The last line of stdout is a JSON summary that
+scripts/bench collects.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from ductopus_ros.core import frames as F  # noqa: E402
+from ductopus_ros.core import metrics as M  # noqa: E402
+from ductopus_ros.core import scenario as S  # noqa: E402
+from ductopus_ros.core.allocation import Allocator  # noqa: E402
+from ductopus_ros.core.controller import (MODE_ARMED, MODE_FAILSAFE, THRUST_ALTITUDE,  # noqa: E402
+                                          AttitudeController, ControllerConfig, Setpoint,
+                                          StateSample)
+from ductopus_ros.core.params import from_flat, load_vehicle, read_parameter_file  # noqa: E402
+from ductopus_ros.core.simulator import SimConfig, Simulator  # noqa: E402
+from ductopus_ros.core.slots import EsoSample, SlotManager, SlotManagerParams  # noqa: E402
+
+RATE_FILTER_HZ = 30.0   # first-order low-pass on quaternion-difference body rates (as mocap_ingest)
+
+
+def controller_config(controller_type: str, overrides: dict | None = None) -> ControllerConfig:
+    """The attitude_controller node's parameters (config/attitude_controller.yaml when present)."""
+    path = ROOT / "config" / "attitude_controller.yaml"
+    flat = {}
+    if path.is_file():
+        flat = read_parameter_file(path, "attitude_controller")
+    flat = {k: v for k, v in flat.items() if k.split(".")[0] in ControllerConfig.__dataclass_fields__}
+    flat.update(overrides or {})
+    flat["controller_type"] = controller_type
+    return from_flat(ControllerConfig, flat, allow_unknown=True)
+
+
+def fly(sc: S.Scenario, controller_type: str, control_rate_hz: float = 200.0,
+        seed: int = 1, trace: list | None = None,
+        overrides: dict | None = None) -> tuple[M.Results, dict]:
+    """Fly ``sc`` in the core simulator; returns the metrics and run info."""
+    vehicle = load_vehicle(ROOT / "config" / "ductopus.yaml")
+    from dataclasses import replace
+    base = SimConfig()
+    sim = Simulator(vehicle, replace(base, seed=seed, mocap=replace(base.mocap, seed=seed)))
+    ctl = AttitudeController(vehicle, controller_config(controller_type, overrides))
+    alloc = Allocator(vehicle)
+    mgr = SlotManager(vehicle, SlotManagerParams(state_file="none"))
+    mgr.adopt(0.0, board=[0.0] * 8)
+    dt = sim.dt_s
+    tick = 1.0 / control_rate_hz
+    alpha = 1.0 - math.exp(-2 * math.pi * RATE_FILTER_HZ / 120.0)
+
+    log_t, log_ref, log_meas, log_vane = [], [], [], []
+    ref = S.Reference()
+    thrust_on = False
+    achieved = None
+    next_tick = 0.0
+    last_q = None
+    last_tc = None
+    rate = np.zeros(3)
+    st = {"alt": 0.0}
+    res = M.Results(sc.name)
+    attaches = []
+    stages = []
+    pending = None
+    refused_expected = False
+
+    def advance(duration: float, ref_of) -> None:
+        nonlocal next_tick, achieved, last_q, last_tc, rate
+        t_start = sim.time()
+        n = int(round(duration / dt))
+        for _ in range(n):
+            sim.advance(1)
+            now = sim.time()
+            r = ref_of(now - t_start)
+            meas = None
+            for fr in sim.pop_mocap(now):
+                q = np.array(fr.q_ned_frd)
+                if last_q is not None and fr.capture_time_s > last_tc:
+                    w = F.body_rate_from_quats(last_q, q, fr.capture_time_s - last_tc)
+                    rate = rate + alpha * (w - rate)
+                last_q, last_tc = q, fr.capture_time_s
+                roll, pitch, yaw = F.euler_zyx_from_quat(q)
+                meas = StateSample(fr.capture_time_s, roll, pitch, yaw, tuple(rate),
+                                   tuple(fr.position_ned), (0.0, 0.0, 0.0), fr.tracking_valid)
+            if meas is None and now + 1e-12 < next_tick:
+                continue
+            if now + 1e-12 >= next_tick:
+                next_tick += tick
+            sp = Setpoint(roll=r.roll, pitch=r.pitch, yaw=r.yaw,
+                          thrust_n=(vehicle.body.mass_kg + sim.payloads.total_load_kg) * 9.81
+                          if thrust_on else 0.0,
+                          thrust_mode=THRUST_ALTITUDE if thrust_on else 0,
+                          altitude_m=r.altitude_m, climb_rate_m_s=r.climb_rate_m_s)
+            out = ctl.step(now, meas, sp, achieved)
+            a = alloc.allocate(out.thrust_n, out.torque_frd, out.mode in (MODE_ARMED, MODE_FAILSAFE))
+            achieved = (a.thrust_n, a.torque_frd)
+
+            class D:  # the board's actuator demand
+                rotor_speed_rad_s = a.rotor_speed_rad_s
+                vane_angle = a.vane_angle
+                armed = a.armed
+            sim.set_demand(D)
+            sim.set_magnets(mgr.duties(now))
+            e = out.eso
+            mgr.on_eso(EsoSample(now, out.mode == MODE_ARMED, tuple(e.disturbance_torque), tuple(e.z2),
+                                 e.estimated_mass), now)
+            mgr.tick(now)
+            ts = sim.true_state()
+            log_t.append(now)
+            log_ref.append(r.as_tuple())
+            log_meas.append((ts.roll, ts.pitch, ts.yaw))
+            log_vane.append((a.torque_frd[0], a.torque_frd[1]))
+            if trace is not None:
+                trace.append((now, r, ts, out, a))
+
+    steps = list(sc.steps)
+    i = 0
+    yaw0 = 0.0
+    while i < len(steps):
+        s = steps[i]
+        i += 1
+        now = sim.time()
+        if s.kind == "stage":
+            if stages:
+                stages[-1][2] = now
+            stages.append([s.name, now, math.inf])
+            continue
+        if s.kind in S.TIMED:
+            alt0 = st["alt"]
+            if s.kind in ("takeoff", "land"):
+                thrust_on = True
+                st["alt"] = s.altitude_m
+            advance(s.duration_s, lambda t, s=s, alt0=alt0: S.reference_at(s, t, alt0, st["alt"], yaw0))
+            continue
+        if s.kind == "arm":
+            advance(0.05, lambda t: S.Reference())
+            ok, why = ctl.arm(sim.time())
+            if not ok:
+                raise RuntimeError(f"arm refused: {why}")
+            continue
+        if s.kind == "disarm":
+            ctl.disarm()
+            thrust_on = False
+            continue
+        if s.kind in ("slot_set", "expect_refusal"):
+            slot = mgr.suggest_slot(s.mass_kg) if s.slot == "suggested" else int(s.slot)
+            pair = s.paired_slot
+            if pair == "suggested":
+                pair = S.best_partner(slot, mgr.free_slots(), mgr.loads(), s.mass_kg,
+                                      vehicle.slots, vehicle.body.gravity_m_s2)
+            rep = mgr.request(slot, 1, s.mass_kg, int(pair), s.force, now_s=now)
+            if s.kind == "expect_refusal":
+                res.refusals.append(dict(step=s.index, slot=slot, mass_kg=s.mass_kg,
+                                         reason=rep.message, expected=True))
+                if rep.success:
+                    res.failures.append(f"step {s.index}: {s.mass_kg * 1e3:g} g on slot {slot} accepted")
+                continue
+            if not rep.success:
+                res.refusals.append(dict(step=s.index, slot=slot, mass_kg=s.mass_kg,
+                                         reason=rep.message, expected=sc.expect == "refused"))
+                if sc.expect == "refused":
+                    refused_expected = True
+                else:
+                    res.failures.append(f"step {s.index}: refused: {rep.message}")
+                rest = [k for k in range(i, len(steps)) if steps[k].kind in ("land", "disarm")]
+                i = rest[0] if rest else len(steps)
+                continue
+            pending = ((slot, int(pair)) if pair else (slot,), rep.predicted_vane_authority_used)
+            advance(0.5, lambda t: S.Reference(yaw=yaw0, altitude_m=st["alt"]))  # pull-in
+            continue
+        if s.kind == "attach":
+            slots, pred = (s.slots, math.nan) if s.slots else pending
+            r = sim.attach_load(list(slots), s.mass_kg)
+            t_att = sim.time()
+            advance(s.settle_s, lambda t: S.Reference(yaw=yaw0, altitude_m=st["alt"]))
+            attaches.append((len(attaches) + 1, stages[-1][0] if stages else "-", slots,
+                             s.mass_kg, t_att, sim.time(), pred, r.success))
+            continue
+        if s.kind == "release":
+            if s.slot == "all":
+                mgr.release_all(now)
+            else:
+                mgr.request(int(s.slot), 0, now_s=now)
+            continue
+    if stages:
+        stages[-1][2] = sim.time()
+    t = np.array(log_t)
+    refa = np.array(log_ref)
+    meas = np.array(log_meas)
+    vane = np.array(log_vane)
+    res.axes = M.stage_axis_metrics(t, refa, meas, [tuple(x) for x in stages])
+    held = {tuple(sorted(l.slots)) for l in sim.loads} if sim.loads and hasattr(sim.loads[0], "slots") else None
+    for num, stage, slots, mass, t0, t1, pred, ok in attaches:
+        keep = ok and (held is None or tuple(sorted(slots)) in held)
+        est = max((mgr.slot(k).estimated_mass_kg for k in slots), default=math.nan)
+        res.attaches.append(M.attach_metrics(
+            num, stage, slots, mass, t, refa, meas, t0, t1,
+            math.radians(sc.criteria.recovery_threshold_deg), vane_t=t, vane_torque_xy=vane,
+            max_vane_torque_n_m=vehicle.vane.max_torque_n_m, mass_true_kg=mass,
+            mass_estimated_kg=est, vane_authority_predicted=pred, held=keep))
+    res.check(sc.criteria)
+    if sc.expect == "refused" and not refused_expected:
+        res.failures.append("no placement was refused")
+    err = M.tracking_error(refa, meas)
+    info = dict(controller=controller_type, sim_time_s=sim.time(),
+                iae_total_deg_s=math.degrees(sum(M.iae(t, err[:, k]) for k in range(3))),
+                iae_attach_deg_s=sum(a.iae_deg_s for a in res.attaches),
+                peak_attach_deg=max((a.peak_deviation_deg for a in res.attaches), default=math.nan),
+                mean_peak_attach_deg=float(np.mean([a.peak_deviation_deg for a in res.attaches]))
+                if res.attaches else math.nan)
+    return res, info
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default=str(ROOT / "config" / "scenarios" / "paper_flight.yaml"))
+    ap.add_argument("--json", help="write the full metrics of both runs here")
+    ap.add_argument("--rate", type=float, default=200.0, help="control tick rate, Hz")
+    ap.add_argument("-p", "--param", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a controller parameter, e.g. ladrc.w_c_rad_s=[10,10,6]")
+    opts = ap.parse_args()
+    import yaml
+    overrides = {k: yaml.safe_load(v) for k, v in (p.split("=", 1) for p in opts.param)}
+    sc = S.load(opts.scenario)
+    runs = {}
+    for ctype in ("ladrc", "pid"):
+        t0 = time.perf_counter()
+        res, info = fly(sc, ctype, opts.rate, overrides=overrides)
+        info["wall_s"] = time.perf_counter() - t0
+        runs[ctype] = (res, info)
+        print(f"\n=== {ctype.upper()} on {sc.name}: {info['sim_time_s']:.1f} s simulated in "
+              f"{info['wall_s']:.1f} s ({info['sim_time_s'] / info['wall_s']:.0f}x real time)")
+        print(res.table())
+    lad, pid = runs["ladrc"][1], runs["pid"][1]
+    ratio_peak = pid["mean_peak_attach_deg"] / lad["mean_peak_attach_deg"]
+    ratio_peak_max = pid["peak_attach_deg"] / lad["peak_attach_deg"]
+    ratio_iae = pid["iae_attach_deg_s"] / lad["iae_attach_deg_s"]
+    ratio_iae_total = pid["iae_total_deg_s"] / lad["iae_total_deg_s"]
+    print("\n=== PID / LADRC (goal >= 2)")
+    print(f"peak attach deviation (mean over attaches): {pid['mean_peak_attach_deg']:.2f} / "
+          f"{lad['mean_peak_attach_deg']:.2f} deg = {ratio_peak:.2f}x")
+    print(f"peak attach deviation (worst attach):       {pid['peak_attach_deg']:.2f} / "
+          f"{lad['peak_attach_deg']:.2f} deg = {ratio_peak_max:.2f}x")
+    print(f"IAE of the attach windows:                  {pid['iae_attach_deg_s']:.2f} / "
+          f"{lad['iae_attach_deg_s']:.2f} deg s = {ratio_iae:.2f}x")
+    print(f"IAE of the whole flight (3 axes):           {pid['iae_total_deg_s']:.2f} / "
+          f"{lad['iae_total_deg_s']:.2f} deg s = {ratio_iae_total:.2f}x")
+    if opts.json:
+        Path(opts.json).write_text(json.dumps({k: dict(metrics=v[0].to_json(), info=v[1])
+                                               for k, v in runs.items()}, indent=2))
+    rows = [
+        ["LADRC vs PID (paper flight, core sim)", "peak attach deviation, mean (deg)",
+         f"{lad['mean_peak_attach_deg']:.2f}", f"{pid['mean_peak_attach_deg']:.2f}",
+         f"{ratio_peak:.2f}x", ">= 2x", "PASS" if ratio_peak >= 2 else "FAIL"],
+        ["LADRC vs PID (paper flight, core sim)", "peak attach deviation, worst (deg)",
+         f"{lad['peak_attach_deg']:.2f}", f"{pid['peak_attach_deg']:.2f}",
+         f"{ratio_peak_max:.2f}x", ">= 2x", "PASS" if ratio_peak_max >= 2 else "FAIL"],
+        ["LADRC vs PID (paper flight, core sim)", "IAE attach windows (deg s)",
+         f"{lad['iae_attach_deg_s']:.2f}", f"{pid['iae_attach_deg_s']:.2f}",
+         f"{ratio_iae:.2f}x", ">= 2x", "PASS" if ratio_iae >= 2 else "FAIL"],
+        ["LADRC vs PID (paper flight, core sim)", "IAE whole flight (deg s)",
+         f"{lad['iae_total_deg_s']:.2f}", f"{pid['iae_total_deg_s']:.2f}",
+         f"{ratio_iae_total:.2f}x", "-", "-"],
+        ["LADRC paper flight criteria", "attach peak <= 3 deg, recovery <= 1 s",
+         f"{lad['peak_attach_deg']:.2f} deg", "-", "-", "all attaches",
+         "PASS" if runs["ladrc"][0].passed else "FAIL"],
+    ]
+    print(json.dumps({"bench": "paper", "header": ["benchmark", "metric", "LADRC", "PID", "ratio",
+                                                   "goal", "result"], "rows": rows}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
