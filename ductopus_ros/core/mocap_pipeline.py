@@ -1,0 +1,523 @@
+"""Mocap samples -> vehicle attitude state (NED/FRD), with the health checks of issue 5.
+
+ROS-free: ``nodes/mocap_ingest.py`` feeds it samples from NatNet or from a PoseStamped topic and
+publishes what comes out. The paper's controller runs on OptiTrack attitude (Sec. V); this is the
+part that turns poses into the state the LADRC loop needs, and refuses to pass on bad poses.
+
+Per accepted sample:
+
+* frame conversion (``core/frames.py``): Motive Y-up or Z-up (Motive X = north, the rigid body's
+  zero orientation = the body's nose) or ROS ENU/FLU -> NED position and ``q_ned_frd``, sign
+  continuous;
+* ZYX Euler angles (roll, pitch, yaw; yaw 0 = nose north, positive = nose east);
+* body rates from the quaternion difference of consecutive accepted samples over the **capture**
+  time step (Motive's mid-exposure clock, or the PoseStamped stamps), not the arrival step, so
+  network jitter does not become rate noise; then a first-order low-pass, cut-off
+  ``filter.rate_cutoff_hz`` (default 30 Hz: at 120-360 Hz capture this removes most of the
+  differentiated marker noise while adding ~1/(2 pi fc) = 5.3 ms of lag, well below the
+  attitude loop's time scale of a few tens of ms). Velocity likewise with
+  ``filter.velocity_cutoff_hz``. The filter uses the actual step, alpha = 1 - exp(-2 pi fc dt).
+
+Health (counted, never raised):
+
+* tracking-valid flag honoured: an untracked frame is published with ``tracking_valid`` false
+  and never updates attitude or rates;
+* frame-number gaps (missed frames) and repeats (same number again, dropped) counted;
+* out-of-order samples (older frame number or capture stamp) dropped; after
+  ``health.reaccept_frames`` consecutive ones the stream is taken as restarted (Motive restart
+  resets frame numbers) and followed again;
+* jumps: position and attitude change bounded by ``jump_position_m + max_speed_m_s dt`` and
+  ``jump_angle_rad + max_rate_rad_s dt``; a sample beyond is flagged and dropped; after
+  ``health.reaccept_frames`` consecutive jumps the new pose is accepted as a re-acquisition
+  (counted);
+* stale after ``health.stale_frames`` frames without a fresh valid sample, counted by frame
+  numbers (so invalid frames count) and by time (so a stopped stream counts), the frame period
+  learned from the capture stamps;
+* sample age: capture time mapped to our clock (:class:`ClockMapper`) to publish time;
+* latency percentiles (:class:`LatencyStats`).
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import frames as F
+from .params import spec
+
+UP_AXES = ("y", "z")
+SOURCES = ("natnet", "topic")
+TRANSPORTS = ("unicast", "multicast")
+
+# ---------------------------------------------------------------------------------------------
+# parameters
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NatNetParams:
+    server_address: str = spec("127.0.0.1", "", "Motive host (IPv4 address or name)")
+    command_port: int = spec(1510, "", "Motive command port (Motive default 1510)", lo=1, hi=65535)
+    transport: str = spec("unicast", "", "unicast (connect + keep-alive) or multicast (join group)",
+                          choices=TRANSPORTS)
+    multicast_address: str = spec("", "", "multicast group; empty = the one Motive announces "
+                                  "(Motive default 239.255.42.99)")
+    data_port: int = spec(0, "", "multicast data port; 0 = the one Motive announces (default 1511)",
+                          lo=0, hi=65535)
+    local_interface: str = spec("127.0.0.1", "", "our interface address towards Motive (bind and "
+                                "multicast join)")
+    rigid_body_name: str = spec("ductopus", "", "Motive rigid-body name, mapped to its streaming "
+                                "id through the model definitions")
+    rigid_body_id: int = spec(-1, "", "streaming id to use instead of the name lookup (-1 = look "
+                              "the name up)", lo=-1, hi=2 ** 31 - 1)
+    keepalive_period_s: float = spec(1.0, "s", "unicast keep-alive period", lo=0.05, hi=60.0)
+    connect_retry_s: float = spec(0.5, "s", "period of CONNECT until Motive answers", lo=0.05,
+                                  hi=60.0)
+    echo_period_s: float = spec(1.0, "s", "echo (clock mapping) period; 0 = off", lo=0.0, hi=60.0)
+    socket_buffer_bytes: int = spec(2097152, "bytes", "receive buffer of the sockets", lo=65536,
+                                    hi=67108864)
+
+
+@dataclass(frozen=True)
+class TopicParams:
+    input_topic: str = spec("", "", "PoseStamped to read when source is 'topic' (ENU world, FLU "
+                            "body, REP 103); empty = the contract name mocap/pose")
+
+
+@dataclass(frozen=True)
+class HealthParams:
+    stale_frames: int = spec(3, "frames", "frames without a fresh valid sample before the state "
+                             "is stale (DESIGN: 3 frames = 25 ms at 120 Hz)", lo=1, hi=1000)
+    nominal_rate_hz: float = spec(120.0, "Hz", "mocap rate assumed until learned from the capture "
+                                  "stamps", lo=1.0, hi=2000.0)
+    jump_position_m: float = spec(0.10, "m", "position change allowed between samples beyond the "
+                                  "speed bound", lo=0.0)
+    max_speed_m_s: float = spec(10.0, "m/s", "speed bound for the position jump check", lo=0.0)
+    jump_angle_rad: float = spec(0.25, "rad", "attitude change allowed between samples beyond the "
+                                 "rate bound", lo=0.0, hi=math.pi)
+    max_rate_rad_s: float = spec(30.0, "rad/s", "angular-rate bound for the attitude jump check",
+                                 lo=0.0)
+    reaccept_frames: int = spec(10, "frames", "consecutive jumps / out-of-order samples after "
+                                "which the new pose or stream is accepted", lo=1, hi=100000)
+    stale_republish_s: float = spec(0.1, "s", "period of re-publishing a stale state", lo=0.005,
+                                    hi=10.0)
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    rate_cutoff_hz: float = spec(30.0, "Hz", "first-order low-pass cut-off of the body rates "
+                                 "(differentiated quaternions); lag ~ 1/(2 pi fc)", lo=0.1,
+                                 hi=1000.0)
+    velocity_cutoff_hz: float = spec(10.0, "Hz", "first-order low-pass cut-off of the velocity",
+                                     lo=0.1, hi=1000.0)
+
+
+@dataclass(frozen=True)
+class MocapIngestParams:
+    source: str = spec("natnet", "", "natnet (Motive directly) or topic (PoseStamped from a ROS "
+                       "mocap driver)", choices=SOURCES)
+    up_axis: str = spec("y", "", "Motive up axis: y (Motive default) or z", choices=UP_AXES)
+    diagnostics_period_s: float = spec(1.0, "s", "period of /diagnostics", lo=0.05, hi=60.0)
+    latency_window: int = spec(4096, "samples", "samples kept for latency percentiles", lo=16,
+                               hi=1000000)
+    natnet: NatNetParams = field(default_factory=NatNetParams)
+    topic: TopicParams = field(default_factory=TopicParams)
+    health: HealthParams = field(default_factory=HealthParams)
+    filter: FilterParams = field(default_factory=FilterParams)
+
+
+# ---------------------------------------------------------------------------------------------
+# frame conversion
+# ---------------------------------------------------------------------------------------------
+
+
+def motive_to_ned(position: tuple[float, float, float], quat_xyzw: tuple[float, float, float, float],
+                  up_axis: str) -> tuple[np.ndarray, np.ndarray]:
+    """Motive position / quaternion (qx, qy, qz, qw as NatNet sends) -> NED, q_ned_frd (w,x,y,z)."""
+    q = (quat_xyzw[3], quat_xyzw[0], quat_xyzw[1], quat_xyzw[2])
+    if up_axis == "y":
+        return F.motive_yup_to_ned(position, q)
+    if up_axis == "z":
+        return F.motive_zup_to_ned(position, q)
+    raise ValueError(f"up_axis = {up_axis!r}: expected 'y' or 'z'")
+
+
+def ned_to_motive(position_ned, q_ned_frd, up_axis: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Inverse of :func:`motive_to_ned`: (position, (qx, qy, qz, qw)) in Motive coordinates."""
+    if up_axis == "y":
+        p, q = F.ned_to_motive_yup(position_ned, q_ned_frd)
+    elif up_axis == "z":
+        p, q = F.ned_to_motive_zup(position_ned, q_ned_frd)
+    else:
+        raise ValueError(f"up_axis = {up_axis!r}: expected 'y' or 'z'")
+    return tuple(float(c) for c in p), (float(q[1]), float(q[2]), float(q[3]), float(q[0]))
+
+
+# ---------------------------------------------------------------------------------------------
+# clock mapping, statistics
+# ---------------------------------------------------------------------------------------------
+
+
+class _WindowMin:
+    """Sliding-window minimum (or maximum) of (time, value) pairs, O(1) amortised."""
+
+    def __init__(self, window_s: float, maximum: bool = False) -> None:
+        self.window_s = window_s
+        self.sign = -1.0 if maximum else 1.0
+        self._q: deque[tuple[float, float]] = deque()
+
+    def add(self, t: float, value: float) -> None:
+        v = self.sign * value
+        q = self._q
+        while q and q[-1][1] >= v:
+            q.pop()
+        q.append((t, v))
+        while q and q[0][0] < t - self.window_s:
+            q.popleft()
+
+    def value(self) -> float | None:
+        return self.sign * self._q[0][1] if self._q else None
+
+    def clear(self) -> None:
+        self._q.clear()
+
+
+class ClockMapper:
+    """Maps Motive's high-resolution clock to our clock: ``local = ticks / f + offset``.
+
+    The offset is bracketed from both sides and the midpoint used:
+
+    * every frame gives an upper bound: it cannot arrive before it was sent, so
+      ``offset <= t_recv - transmit_ticks / f`` (sliding minimum over ``window_s``);
+    * every echo gives a lower bound: the server stamped the request after we sent it, so
+      ``offset >= t_send - server_ticks / f`` (sliding maximum), and another upper bound
+      ``offset <= t_recv - server_ticks / f``.
+
+    With frames only (no echo), the estimate is the upper bound: ages then read short by the
+    minimum network transit (tens of microseconds on a LAN). The window tracks clock drift.
+    """
+
+    def __init__(self, clock_frequency_hz: float, window_s: float = 5.0) -> None:
+        if clock_frequency_hz <= 0:
+            raise ValueError(f"clock frequency {clock_frequency_hz} Hz: expected > 0")
+        self.inv_f = 1.0 / float(clock_frequency_hz)
+        self._hi = _WindowMin(window_s)
+        self._lo = _WindowMin(window_s * 4, maximum=True)
+
+    def observe_frame(self, transmit_ticks: int, recv_local_s: float) -> None:
+        if transmit_ticks > 0:
+            self._hi.add(recv_local_s, recv_local_s - transmit_ticks * self.inv_f)
+
+    def observe_echo(self, send_local_s: float, recv_local_s: float, server_ticks: int) -> None:
+        s = server_ticks * self.inv_f
+        self._lo.add(recv_local_s, send_local_s - s)
+        self._hi.add(recv_local_s, recv_local_s - s)
+
+    def offset_s(self) -> float | None:
+        hi = self._hi.value()
+        if hi is None:
+            return None
+        lo = self._lo.value()
+        if lo is None or lo > hi:
+            return hi
+        return 0.5 * (lo + hi)
+
+    def to_local(self, ticks: int) -> float | None:
+        off = self.offset_s()
+        if off is None or ticks <= 0:
+            return None
+        return ticks * self.inv_f + off
+
+
+class LatencyStats:
+    """Ring buffer of latencies (s) with percentiles."""
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self._buf = np.zeros(int(capacity))
+        self._n = 0
+        self._i = 0
+
+    def add(self, value_s: float) -> None:
+        self._buf[self._i] = value_s
+        self._i = (self._i + 1) % len(self._buf)
+        if self._n < len(self._buf):
+            self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def percentiles(self, ps: tuple[float, ...] = (50.0, 90.0, 99.0)) -> tuple[float, ...]:
+        if self._n == 0:
+            return tuple(float("nan") for _ in ps)
+        return tuple(float(x) for x in np.percentile(self._buf[:self._n], ps))
+
+    def max(self) -> float:
+        return float(self._buf[:self._n].max()) if self._n else float("nan")
+
+    def clear(self) -> None:
+        self._n = 0
+        self._i = 0
+
+
+# ---------------------------------------------------------------------------------------------
+# samples and state
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PoseSample:
+    """One pose, already in NED / FRD (see :func:`motive_to_ned`, ``frames.enu_flu_to_ned_frd``)."""
+
+    position_ned: np.ndarray
+    q_ned_frd: np.ndarray            # (w, x, y, z)
+    tracking_valid: bool
+    capture_stamp_s: float           # capture time on the source's clock (for dt)
+    capture_local_s: float | None    # capture time on our clock (for age), None if unknown
+    recv_local_s: float              # arrival on our clock
+    frame_number: int | None = None  # None: the pipeline counts samples itself
+    mean_error_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """What goes out on ``state`` (AttitudeState)."""
+
+    q_ned_frd: np.ndarray
+    roll: float
+    pitch: float
+    yaw: float
+    body_rate_frd: np.ndarray
+    position_ned: np.ndarray
+    velocity_ned: np.ndarray
+    tracking_valid: bool
+    stale: bool
+    frame_number: int
+    capture_local_s: float           # header stamp: capture time on our clock
+    fresh: bool                      # this sample updated the attitude
+
+
+@dataclass
+class HealthCounters:
+    samples: int = 0
+    accepted: int = 0
+    invalid_tracking: int = 0
+    non_finite: int = 0
+    gaps: int = 0                    # gap events
+    missed_frames: int = 0           # frames missing in those gaps
+    repeats: int = 0
+    out_of_order: int = 0
+    stream_restarts: int = 0
+    jumps: int = 0
+    jump_reacquisitions: int = 0
+    stale_events: int = 0
+
+
+class _LowPass:
+    __slots__ = ("fc", "y")
+
+    def __init__(self, cutoff_hz: float) -> None:
+        self.fc = cutoff_hz
+        self.y: np.ndarray | None = None
+
+    def update(self, x: np.ndarray, dt: float) -> np.ndarray:
+        if self.y is None:
+            self.y = x.copy()
+        else:
+            a = 1.0 - math.exp(-2.0 * math.pi * self.fc * dt)
+            self.y = self.y + a * (x - self.y)
+        return self.y
+
+    def reset(self) -> None:
+        self.y = None
+
+
+_ZERO3 = np.zeros(3)
+
+
+class MocapPipeline:
+    """Health checks, conversion to Euler angles, rates and velocity (see module docstring)."""
+
+    def __init__(self, health: HealthParams | None = None, filt: FilterParams | None = None) -> None:
+        self.health = health or HealthParams()
+        self.filt = filt or FilterParams()
+        self.counters = HealthCounters()
+        self._rate_lp = _LowPass(self.filt.rate_cutoff_hz)
+        self._vel_lp = _LowPass(self.filt.velocity_cutoff_hz)
+        self.period_s = 1.0 / self.health.nominal_rate_hz
+        self._last_fn: int | None = None          # last frame number seen (any validity)
+        self._last_stamp: float | None = None     # capture stamp of the last in-order sample
+        self._last_valid_fn: int | None = None
+        self._last_valid_recv: float | None = None
+        self._ref: PoseSample | None = None       # last accepted sample
+        self._q_prev: np.ndarray | None = None
+        self._last_state: VehicleState | None = None
+        self._count = 0
+        self._bad_order_run = 0
+        self._jump_run = 0
+        self.stale = True
+
+    # --- configuration ---------------------------------------------------------------------
+    def configure(self, health: HealthParams, filt: FilterParams) -> None:
+        self.health = health
+        self.filt = filt
+        self._rate_lp.fc = filt.rate_cutoff_hz
+        self._vel_lp.fc = filt.velocity_cutoff_hz
+
+    @property
+    def last_state(self) -> VehicleState | None:
+        return self._last_state
+
+    # --- staleness ---------------------------------------------------------------------------
+    def stale_deadline(self) -> float | None:
+        """Local time at which the state becomes stale if no fresh valid sample arrives."""
+        if self._last_valid_recv is None:
+            return None
+        return self._last_valid_recv + self.health.stale_frames * self.period_s
+
+    def check_stale(self, now_local_s: float) -> VehicleState | None:
+        """Mark the state stale if the stream stopped; returns the stale state to publish the
+        first time (None if nothing changed)."""
+        deadline = self.stale_deadline()
+        if self.stale or deadline is None or now_local_s < deadline:
+            return None
+        return self._go_stale()
+
+    def _go_stale(self) -> VehicleState | None:
+        if not self.stale:
+            self.stale = True
+            self.counters.stale_events += 1
+        s = self._last_state
+        if s is None:
+            return None
+        s = VehicleState(s.q_ned_frd, s.roll, s.pitch, s.yaw, s.body_rate_frd, s.position_ned,
+                         s.velocity_ned, s.tracking_valid, True, s.frame_number,
+                         s.capture_local_s, False)
+        self._last_state = s
+        return s
+
+    # --- main entry --------------------------------------------------------------------------
+    def process(self, s: PoseSample) -> VehicleState | None:
+        """One sample in; the state to publish out, or None if the sample was dropped."""
+        h = self.health
+        c = self.counters
+        c.samples += 1
+        self._count += 1
+        fn = s.frame_number if s.frame_number is not None else None
+
+        # ordering: repeats and out-of-order samples are dropped
+        if self._last_fn is not None and fn is not None and fn <= self._last_fn or (
+                self._last_stamp is not None and s.capture_stamp_s <= self._last_stamp):
+            if fn is not None and self._last_fn is not None and fn == self._last_fn:
+                c.repeats += 1
+                return None
+            c.out_of_order += 1
+            self._bad_order_run += 1
+            if self._bad_order_run < h.reaccept_frames:
+                return None
+            c.stream_restarts += 1      # the source restarted: follow it from here
+            self._restart()
+        self._bad_order_run = 0
+
+        # frame numbering for samples without one: from the capture step
+        if fn is None:
+            if self._last_stamp is not None:
+                steps = max(1, int(round((s.capture_stamp_s - self._last_stamp) / self.period_s)))
+            else:
+                steps = 1
+            fn = (self._last_fn if self._last_fn is not None else 0) + steps
+        if self._last_fn is not None and fn > self._last_fn + 1:
+            c.gaps += 1
+            c.missed_frames += fn - self._last_fn - 1
+        prev_stamp, prev_fn = self._last_stamp, self._last_fn
+        self._last_fn = fn
+        self._last_stamp = s.capture_stamp_s
+
+        # learn the frame period from consecutive capture stamps
+        if prev_stamp is not None and prev_fn is not None and fn > prev_fn:
+            dt_frame = (s.capture_stamp_s - prev_stamp) / (fn - prev_fn)
+            if 0.0 < dt_frame < 1.0:
+                self.period_s += 0.05 * (dt_frame - self.period_s)
+
+        if not s.tracking_valid:
+            c.invalid_tracking += 1
+            return self._unfresh(fn, s, tracking_valid=False)
+        if not (np.all(np.isfinite(s.position_ned)) and np.all(np.isfinite(s.q_ned_frd))):
+            c.non_finite += 1
+            return self._unfresh(fn, s, tracking_valid=False)
+        try:
+            q = F.quat_normalize(s.q_ned_frd)
+        except ValueError:
+            c.non_finite += 1
+            return self._unfresh(fn, s, tracking_valid=False)
+        q = F.quat_continuous(q, self._q_prev)
+
+        ref = self._ref
+        dt = s.capture_stamp_s - ref.capture_stamp_s if ref is not None else 0.0
+        if ref is not None and dt > 0.0:
+            dp = float(np.linalg.norm(s.position_ned - ref.position_ned))
+            dq = F.quat_mul(F.quat_conj(self._q_prev), q)
+            ang = 2.0 * math.atan2(math.sqrt(dq[1] ** 2 + dq[2] ** 2 + dq[3] ** 2), abs(dq[0]))
+            if dp > h.jump_position_m + h.max_speed_m_s * dt or \
+                    ang > h.jump_angle_rad + h.max_rate_rad_s * dt:
+                c.jumps += 1
+                self._jump_run += 1
+                if self._jump_run < h.reaccept_frames:
+                    return self._unfresh(fn, s, tracking_valid=True, publish=False)
+                c.jump_reacquisitions += 1
+                ref = None          # re-acquired: start the filters from this pose
+                self._rate_lp.reset()
+                self._vel_lp.reset()
+        self._jump_run = 0
+
+        if ref is not None and dt > 0.0:
+            rate = self._rate_lp.update(F.body_rate_from_quats(self._q_prev, q, dt), dt)
+            vel = self._vel_lp.update((s.position_ned - ref.position_ned) / dt, dt)
+        else:
+            self._rate_lp.reset()
+            self._vel_lp.reset()
+            rate = _ZERO3
+            vel = _ZERO3
+        roll, pitch, yaw = F.euler_zyx_from_quat(q)
+        self._ref = s
+        self._q_prev = q
+        self._last_valid_fn = fn
+        self._last_valid_recv = s.recv_local_s
+        if self.stale:
+            self.stale = False
+        c.accepted += 1
+        stamp = s.capture_local_s if s.capture_local_s is not None else s.recv_local_s
+        st = VehicleState(q, roll, pitch, yaw, np.array(rate), np.asarray(s.position_ned, float),
+                          np.array(vel), True, False, fn, stamp, True)
+        self._last_state = st
+        return st
+
+    def _unfresh(self, fn: int, s: PoseSample, *, tracking_valid: bool,
+                 publish: bool = True) -> VehicleState | None:
+        """A sample that does not update the attitude: count towards staleness, and (for
+        untracked frames) publish the last attitude with tracking_valid false."""
+        if self._last_valid_fn is None or fn - self._last_valid_fn >= self.health.stale_frames:
+            self._go_stale()
+        if not publish:
+            return None
+        last = self._last_state
+        stamp = s.capture_local_s if s.capture_local_s is not None else s.recv_local_s
+        if last is None:
+            q = np.array(F.IDENTITY)
+            st = VehicleState(q, 0.0, 0.0, 0.0, _ZERO3.copy(), _ZERO3.copy(), _ZERO3.copy(),
+                              tracking_valid, True, fn, stamp, False)
+        else:
+            st = VehicleState(last.q_ned_frd, last.roll, last.pitch, last.yaw, last.body_rate_frd,
+                              last.position_ned, last.velocity_ned, tracking_valid, self.stale,
+                              fn, stamp, False)
+        self._last_state = st
+        return st
+
+    def _restart(self) -> None:
+        self._last_fn = None
+        self._last_stamp = None
+        self._last_valid_fn = None
+        self._ref = None
+        self._rate_lp.reset()
+        self._vel_lp.reset()

@@ -1,0 +1,325 @@
+"""NatNet client on plain sockets (no ROS): connect to Motive, learn its version and models, and
+hand over frames of the configured rigid body.
+
+Sequence (NatNet protocol description):
+
+1. A command socket (ephemeral port on ``local_interface``) sends CONNECT to
+   ``server_address:command_port`` until SERVER_INFO answers; that gives the application, the
+   **NatNet version of the stream** (every later frame is decoded with it), the server's clock
+   frequency, the data port and, for multicast, the group.
+2. REQUEST_MODEL_DEF until MODEL_DEF answers; the rigid body *name* is mapped to its streaming
+   id. A frame whose params say "tracked models changed" triggers a new request (rate limited).
+3. Frames arrive
+   * **unicast**: on the command socket, from the server (Motive sends each client's copy to the
+     address it connected from); a KEEP_ALIVE every ``keepalive_period_s`` keeps the
+     subscription alive;
+   * **multicast**: on a data socket bound to ``group:data_port`` that joined the group on
+     ``local_interface``.
+4. ECHO_REQUEST every ``echo_period_s`` (unicast and multicast) feeds the clock mapping
+   (:class:`ductopus_ros.core.mocap_pipeline.ClockMapper`).
+
+:meth:`NatNetClient.poll` waits on both sockets, decodes, counts, and returns the frames; a bad
+datagram is counted by error type and dropped, it never raises.
+"""
+from __future__ import annotations
+
+import select
+import socket
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+from . import natnet as N
+
+
+@dataclass(frozen=True)
+class NatNetClientConfig:
+    server_address: str = "127.0.0.1"
+    command_port: int = 1510
+    multicast: bool = False
+    #: Group to join; "" = the one the server announces.
+    multicast_address: str = ""
+    #: Data port for multicast; 0 = the one the server announces.
+    data_port: int = 0
+    #: Address of our interface towards Motive (bind / IP_ADD_MEMBERSHIP).
+    local_interface: str = "127.0.0.1"
+    rigid_body_name: str = "ductopus"
+    #: Use this streaming id instead of looking the name up (-1 = look it up).
+    rigid_body_id: int = -1
+    keepalive_period_s: float = 1.0
+    connect_retry_s: float = 0.5
+    model_request_retry_s: float = 1.0
+    echo_period_s: float = 1.0
+    socket_buffer_bytes: int = 1 << 21
+
+
+@dataclass
+class ClientStats:
+    packets: int = 0
+    frames: int = 0
+    decode_errors: int = 0
+    errors_by_type: dict[str, int] = field(default_factory=dict)
+    foreign_packets: int = 0          # not from the server we talk to
+    frames_before_server_info: int = 0
+    frames_without_body: int = 0      # the configured body is not (yet) known / not in frame
+    model_requests: int = 0
+    models_changed_events: int = 0
+    connects_sent: int = 0
+    keepalives_sent: int = 0
+    echoes_sent: int = 0
+    echoes_received: int = 0
+    other_messages: int = 0
+    unsolicited: int = 0              # server info / model definitions nobody asked for
+    socket_errors: int = 0
+
+    def count_error(self, exc: Exception) -> None:
+        self.decode_errors += 1
+        name = type(exc).__name__
+        self.errors_by_type[name] = self.errors_by_type.get(name, 0) + 1
+
+
+@dataclass(frozen=True)
+class ReceivedFrame:
+    frame: N.FrameOfData
+    body: N.RigidBody
+    recv_time_s: float          # local clock at reception (the clock given to the client)
+
+
+@dataclass(frozen=True)
+class EchoSample:
+    send_time_s: float
+    recv_time_s: float
+    server_ticks: int
+
+
+class NatNetClient:
+    """See the module docstring. Not thread-safe: one thread calls :meth:`poll`."""
+
+    def __init__(self, config: NatNetClientConfig,
+                 clock: Callable[[], float] = time.time) -> None:
+        self.config = config
+        self._clock = clock
+        self.stats = ClientStats()
+        self.server_info: N.ServerInfo | None = None
+        self.version: N.Version | None = None
+        self.models: N.ModelDefinitions | None = None
+        self.body_id: int | None = config.rigid_body_id if config.rigid_body_id >= 0 else None
+        self.echoes: list[EchoSample] = []
+        self._server_ip = socket.gethostbyname(config.server_address)
+        self._cmd_addr = (self._server_ip, config.command_port)
+        self._cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._data: socket.socket | None = None
+        self._echo_sent: dict[int, float] = {}
+        self._next_connect = 0.0
+        self._next_models = 0.0
+        self._next_keepalive = 0.0
+        self._next_echo = 0.0
+        self._want_models = True
+        try:
+            self._cmd.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, config.socket_buffer_bytes)
+            self._cmd.bind((config.local_interface, 0))
+            self._cmd.setblocking(False)
+        except OSError:
+            self._cmd.close()
+            raise
+        self._sockets: list[socket.socket] = [self._cmd]
+
+    # --- state --------------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        return self.server_info is not None
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        return self._cmd.getsockname()
+
+    @property
+    def data_address(self) -> tuple[str, int] | None:
+        return self._data.getsockname() if self._data is not None else None
+
+    def clock_frequency_hz(self) -> int:
+        return self.server_info.clock_frequency_hz if self.server_info else 0
+
+    # --- sending ------------------------------------------------------------------------
+    def _send(self, packet: bytes) -> None:
+        try:
+            self._cmd.sendto(packet, self._cmd_addr)
+        except OSError:
+            self.stats.socket_errors += 1
+
+    def send_keepalive(self) -> None:
+        self._send(N.empty(N.MessageId.KEEP_ALIVE))
+        self.stats.keepalives_sent += 1
+
+    def request_models(self) -> None:
+        self._want_models = True
+        self._next_models = 0.0
+
+    def service(self, now: float | None = None) -> float:
+        """Send what is due (connect, model request, keep-alive, echo); returns the time until
+        the next thing is due (s), for the poll timeout."""
+        now = self._clock() if now is None else now
+        cfg = self.config
+        if self.server_info is None:
+            if now >= self._next_connect:
+                self._send(N.encode(N.ConnectRequest("NatNetLib", N.Version(4, 1),
+                                                     N.Version(4, 1)), N.NATNET_3_0))
+                self.stats.connects_sent += 1
+                self._next_connect = now + cfg.connect_retry_s
+            return max(0.0, self._next_connect - now)
+        due = [now + 3600.0]
+        if self._want_models:
+            if now >= self._next_models:
+                self._send(N.empty(N.MessageId.REQUEST_MODEL_DEF))
+                self.stats.model_requests += 1
+                self._next_models = now + cfg.model_request_retry_s
+            due.append(self._next_models)
+        if not cfg.multicast and cfg.keepalive_period_s > 0:
+            if now >= self._next_keepalive:
+                self.send_keepalive()
+                self._next_keepalive = now + cfg.keepalive_period_s
+            due.append(self._next_keepalive)
+        if cfg.echo_period_s > 0:
+            if now >= self._next_echo:
+                stamp = int(now * 1e9) & 0xFFFFFFFFFFFFFFFF
+                self._echo_sent[stamp] = now
+                if len(self._echo_sent) > 16:
+                    self._echo_sent.pop(next(iter(self._echo_sent)))
+                self._send(N.encode(N.EchoRequest(stamp)))
+                self.stats.echoes_sent += 1
+                self._next_echo = now + cfg.echo_period_s
+            due.append(self._next_echo)
+        return max(0.0, min(due) - now)
+
+    # --- receiving ----------------------------------------------------------------------
+    def poll(self, timeout_s: float,
+             on_frame: Callable[[ReceivedFrame], None] | None = None) -> list[ReceivedFrame]:
+        """Wait up to ``timeout_s`` for datagrams and handle all that are queued. Frames carrying
+        the configured rigid body go to ``on_frame`` as soon as each is decoded (lowest latency)
+        or, without a callback, are returned in arrival order."""
+        try:
+            readable, _, _ = select.select(self._sockets, [], [], max(0.0, timeout_s))
+        except (OSError, ValueError):
+            self.stats.socket_errors += 1
+            return []
+        out: list[ReceivedFrame] = []
+        for s in readable:
+            while True:
+                try:
+                    data, addr = s.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    self.stats.socket_errors += 1
+                    break
+                got = self.handle_datagram(data, addr, self._clock())
+                if got is not None:
+                    if on_frame is not None:
+                        on_frame(got)
+                    else:
+                        out.append(got)
+        return out
+
+    def handle_datagram(self, data: bytes, addr: tuple[str, int],
+                        recv_time_s: float) -> ReceivedFrame | None:
+        """Process one datagram; returns the frame if it carries our rigid body."""
+        st = self.stats
+        st.packets += 1
+        if addr[0] != self._server_ip:
+            st.foreign_packets += 1
+            return None
+        try:
+            msg_id, _ = N.split_header(data)
+            if msg_id == N.MessageId.FRAME_OF_DATA:
+                if self.version is None:
+                    st.frames_before_server_info += 1
+                    return None
+                frame = N.decode(data, self.version, full=False)
+            else:
+                msg = N.decode(data, self.version or N.NATNET_3_0)
+        except N.NatNetError as exc:
+            st.count_error(exc)
+            return None
+        if msg_id == N.MessageId.FRAME_OF_DATA:
+            st.frames += 1
+            if frame.models_changed:
+                st.models_changed_events += 1
+                if not self._want_models or self._next_models - recv_time_s > 0.25:
+                    self._want_models = True
+                    self._next_models = min(self._next_models, recv_time_s)
+            if self.body_id is None:
+                st.frames_without_body += 1
+                return None
+            body = frame.rigid_body(self.body_id)
+            if body is None:
+                st.frames_without_body += 1
+                return None
+            return ReceivedFrame(frame, body, recv_time_s)
+        self._handle_message(msg, recv_time_s)
+        return None
+
+    def _handle_message(self, msg: N.Message, recv_time_s: float) -> None:
+        st = self.stats
+        if isinstance(msg, N.ServerInfo):
+            try:
+                version = N.check_version(msg.natnet_version)
+            except N.UnsupportedVersion as exc:
+                st.count_error(exc)
+                return
+            if self.server_info is not None:
+                # Motive answers each CONNECT once; a later one is a stray or corrupt datagram
+                # and must not change how frames are decoded.
+                st.unsolicited += 1
+                return
+            self.server_info = msg
+            self.version = version
+            self._want_models = True
+            self._next_models = 0.0
+            if self.config.multicast:
+                self._open_multicast(msg)
+            return
+        if isinstance(msg, N.ModelDefinitions):
+            if not self._want_models:
+                st.unsolicited += 1
+                return
+            self.models = msg
+            self._want_models = False
+            if self.config.rigid_body_id < 0:
+                self.body_id = msg.rigid_body_ids().get(self.config.rigid_body_name)
+            return
+        if isinstance(msg, N.EchoResponse):
+            sent = self._echo_sent.pop(msg.client_stamp, None)
+            if sent is not None:
+                st.echoes_received += 1
+                self.echoes.append(EchoSample(sent, recv_time_s, msg.server_ticks))
+                del self.echoes[:-32]
+            return
+        st.other_messages += 1
+
+    def _open_multicast(self, info: N.ServerInfo) -> None:
+        cfg = self.config
+        group = cfg.multicast_address or info.multicast_address
+        port = cfg.data_port or info.data_port
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, cfg.socket_buffer_bytes)
+            s.bind((group, port))
+            s.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+                         socket.inet_aton(group) + socket.inet_aton(cfg.local_interface))
+            s.setblocking(False)
+        except OSError:
+            s.close()
+            raise
+        self._data = s
+        self._sockets.append(s)
+
+    def close(self) -> None:
+        if self.server_info is not None:
+            self._send(N.empty(N.MessageId.DISCONNECT))
+        for s in self._sockets:
+            try:
+                s.close()
+            except OSError:
+                pass
+        self._sockets = []
