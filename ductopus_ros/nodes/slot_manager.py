@@ -150,11 +150,10 @@ class SlotManagerNode(Node):
             reason = f"adoption timeout {self.params.adoption_timeout_s:g} s"
         else:
             return
-        text = self.core.adopt(self._now(), board=self._board, previous=self._previous_records(),
-                               saved=self._saved, reason=reason)
+        self.core.adopt(self._now(), board=self._board, previous=self._previous_records(),
+                        saved=self._saved, reason=reason)
         self.destroy_subscription(self._sub_prev_state)
         self.destroy_subscription(self._sub_prev_magnets)
-        self.get_logger().info(text)
 
     # --- inputs -------------------------------------------------------------------------------
     def _on_board(self, msg: BoardStatus) -> None:

@@ -1,0 +1,303 @@
+"""Process tests of the installed `slot_manager` over DDS (issue 6).
+
+Part 1 runs the slot manager alone; the test plays the flight board (a stand-in that reports the
+duties it was commanded, as the real board does through the MAVLink bridge) and the controller's
+ESO. Part 2 (further down) runs it with the `sim` and the control nodes.
+"""
+from __future__ import annotations
+
+import math
+import threading
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from std_srvs.srv import Trigger
+
+from ductopus_interfaces.msg import BoardStatus, EsoState, MagnetCommand, SlotArray, SlotState
+from ductopus_interfaces.srv import SetSlot
+
+from harness import CONFIG, NodeProcess, wait_until
+from ductopus_ros import names
+from ductopus_ros.core.attachment import load_torque_frd
+from ductopus_ros.core.params import SlotParams
+
+SM_CONFIG = CONFIG / "slot_manager.yaml"
+
+
+def slot_manager(tmp_path, name: str = "slot_manager", **params) -> NodeProcess:
+    p = {"state_file": str(tmp_path / "slots.json"), "adoption_min_wait_s": 0.3,
+         "adoption_timeout_s": 1.5}
+    p.update(params)
+    return NodeProcess("slot_manager", name=name if name != "slot_manager" else None,
+                       params=p, params_files=[SM_CONFIG], log_dir=tmp_path)
+
+
+def set_slot(peer, slot: int, action: int = SetSlot.Request.MAGNETISE, mass: float = 0.0,
+             paired: int = 0, force: bool = False) -> SetSlot.Response:
+    return peer.call(SetSlot, names.SLOT_SET, SetSlot.Request(
+        slot=slot, action=action, declared_mass=mass, paired_slot=paired, force=force))
+
+
+class EchoBoard:
+    """Stand-in for the flight board: reports the last commanded duties at 20 Hz."""
+
+    def __init__(self, peer, initial=(0.0,) * 8, link_up: bool = True) -> None:
+        self.duty = list(initial)
+        self.link_up = link_up
+        self.enabled = True
+        self._lock = threading.Lock()
+        self.pub = peer.publisher(BoardStatus, names.BOARD_STATUS, names.QOS_STREAM)
+        self.sub = peer.node.create_subscription(MagnetCommand, names.MAGNETS, self._on_cmd,
+                                                 names.QOS_LATCHED)
+        self.timer = peer.node.create_timer(0.05, self._report)
+
+    def _on_cmd(self, msg: MagnetCommand) -> None:
+        with self._lock:
+            if self.link_up:
+                self.duty = [float(d) for d in msg.duty]
+
+    def _report(self) -> None:
+        if not self.enabled:
+            return
+        with self._lock:
+            msg = BoardStatus(link_up=self.link_up)
+            msg.magnet_duty_reported = [float(d) if self.link_up else math.nan for d in self.duty]
+        self.pub.publish(msg)
+
+
+def slot(msg: SlotArray, k: int) -> SlotState:
+    return msg.slots[k - 1]
+
+
+def magnet_on(msg: SlotArray, k: int) -> bool:
+    return slot(msg, k).magnet in (SlotState.MAGNET_PULL_IN, SlotState.MAGNET_HOLD)
+
+
+# ---- part 1: the slot manager alone -------------------------------------------------------------
+
+def test_services_answer_with_reasons_and_state_is_latched(peer, procs, tmp_path):
+    board = EchoBoard(peer)
+    sm = slot_manager(tmp_path).start()
+    procs.append(sm)
+    sm.wait_discoverable(peer)
+    states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
+    states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "the adoption event")
+    r = set_slot(peer, 1, mass=0.025)
+    assert r.success, r.message
+    assert r.suggested_slot == 5
+    assert r.predicted_vane_authority_used == pytest.approx(0.025 * 9.81 * 0.175 / 0.12, rel=0.01)
+    refused = set_slot(peer, 2, mass=0.080)
+    assert not refused.success
+    assert "slot 2 holds at most 60.0 g" in refused.message and "20.0 g over" in refused.message
+    for bad, needle in [(dict(slot=9), "slot 9 does not exist"),
+                        (dict(slot=0), "slot 0 does not exist"),
+                        (dict(slot=3, mass=math.nan), "not a mass"),
+                        (dict(slot=3, mass=-0.02), "not a mass"),
+                        (dict(slot=3, mass=0.02, paired=5), "not adjacent"),
+                        (dict(slot=1, mass=0.02), "already magnetised"),
+                        (dict(slot=4, action=SetSlot.Request.RELEASE), "nothing to release")]:
+        reply = set_slot(peer, **bad)
+        assert not reply.success and needle in reply.message, (bad, reply.message)
+    assert set_slot(peer, 5, mass=0.030).success
+    # A late joiner gets the latched state and the latched magnet command.
+    late_state = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
+    late_mag = peer.collect(MagnetCommand, names.MAGNETS, names.QOS_LATCHED)
+    st = late_state.wait_for(lambda m: magnet_on(m, 5), 5.0, "slot 5 on")
+    assert len(st.slots) == 8 and [s.slot for s in st.slots] == list(range(1, 9))
+    assert slot(st, 1).declared_mass == pytest.approx(0.025)
+    assert slot(st, 1).capacity == pytest.approx(0.060, abs=0.001)
+    assert slot(st, 3).azimuth == pytest.approx(math.pi / 2)
+    assert st.total_load == pytest.approx(0.055)
+    assert st.load_torque.y == pytest.approx(+0.005 * 9.81 * 0.175, rel=0.01)  # tail-heavy by 5 g
+    assert st.suggested_slot in (2, 8)  # diagonal: the nominal 25 g splits over both axes
+    mag = late_mag.wait_count(1, 5.0)[-1]
+    assert mag.duty[0] == pytest.approx(1.0) and mag.duty[4] == pytest.approx(1.0)
+    assert sum(mag.duty) == pytest.approx(2.0)
+    wait_until(lambda: board.duty[0] == 1.0 and board.duty[4] == 1.0, 5.0, what="board echo")
+    ra = peer.call(Trigger, names.SLOT_RELEASE_ALL, Trigger.Request())
+    assert ra.success and "released slots 1, 5" in ra.message
+    late_mag.wait_for(lambda m: sum(m.duty) == 0.0, 5.0, "all duties zero")
+    sm.stop_clean()
+
+
+def test_kill9_and_restart_adopts_from_the_board_and_never_releases(peer, procs, tmp_path):
+    board = EchoBoard(peer)
+    sm = slot_manager(tmp_path).start()
+    procs.append(sm)
+    sm.wait_discoverable(peer)
+    states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
+    states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "adoption")
+    assert set_slot(peer, 1, mass=0.025).success
+    assert set_slot(peer, 5, mass=0.090, paired=6, force=True).success
+    wait_until(lambda: board.duty[:6] == [1.0, 0.0, 0.0, 0.0, 1.0, 1.0], 5.0, what="board on")
+    mags = peer.collect(MagnetCommand, names.MAGNETS, names.QOS_LATCHED)
+    mags.wait_count(1)
+    sm.kill9()
+    mags.clear()
+    states.clear()
+    # After a kill -9, Fast DDS here takes up to ~3 s to match the new process with the peer,
+    # so the restarted manager gets a longer adoption window than the 1.5 s of the others.
+    sm2 = slot_manager(tmp_path, adoption_timeout_s=8.0).start()
+    procs.append(sm2)
+    st = states.wait_for(lambda m: "adopted" in m.last_event, 12.0, "adoption after restart")
+    assert "board" in st.last_event and "state file" in st.last_event
+    assert [s.slot for s in st.slots if magnet_on(st, s.slot)] == [1, 5, 6]
+    assert slot(st, 1).declared_mass == pytest.approx(0.025)
+    assert slot(st, 5).paired_slot == 6 and slot(st, 6).paired_slot == 5
+    assert st.total_load == pytest.approx(0.115)
+    first = mags.wait_count(1, 5.0)[0]
+    assert list(first.duty[:6]) == [1.0, 0.0, 0.0, 0.0, 1.0, 1.0]
+    # Held slots never saw a zero duty, the board never switched them off.
+    r = set_slot(peer, 2, mass=0.010)
+    assert r.success, r.message
+    mags.wait_for(lambda m: m.duty[1] > 0, 5.0, "slot 2 on")
+    assert all(m.duty[0] > 0 and m.duty[4] > 0 and m.duty[5] > 0 for m in mags.messages)
+    assert board.duty[0] == 1.0 and board.duty[4] == 1.0
+    sm2.stop_clean()
+
+
+def test_restart_without_board_keeps_the_state_file_magnets_on(peer, procs, tmp_path):
+    board = EchoBoard(peer)
+    sm = slot_manager(tmp_path).start()
+    procs.append(sm)
+    sm.wait_discoverable(peer)
+    states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
+    states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "adoption")
+    assert set_slot(peer, 3, mass=0.045).success
+    wait_until(lambda: board.duty[2] == 1.0, 5.0, what="board on")
+    board.enabled = False  # the bridge is down
+    sm.kill9()
+    mags = peer.collect(MagnetCommand, names.MAGNETS, names.QOS_LATCHED)
+    states.clear()
+    sm2 = slot_manager(tmp_path).start()
+    procs.append(sm2)
+    st = states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "adoption by timeout")
+    assert "adoption timeout" in st.last_event and "state file" in st.last_event
+    assert magnet_on(st, 3) and slot(st, 3).declared_mass == pytest.approx(0.045)
+    m = mags.wait_count(1, 5.0)[0]
+    assert m.duty[2] == pytest.approx(1.0)
+    sm2.stop_clean()
+
+
+def test_standby_instance_adopts_the_latched_state_of_a_running_one(peer, procs, tmp_path):
+    # No board, no state file: the only source is the latched slots/state and slots/magnets
+    # that instance A still serves when instance B starts.
+    a = slot_manager(tmp_path, name="slot_manager", state_file="none").start()
+    procs.append(a)
+    a.wait_discoverable(peer)
+    states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
+    states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "A adopted")
+    assert set_slot(peer, 2, mass=0.035).success
+    states.wait_for(lambda m: magnet_on(m, 2), 5.0, "A holds slot 2")
+    states.clear()
+    b = slot_manager(tmp_path / "b", name="slot_manager_b", state_file="none",
+                     adoption_timeout_s=8.0).start()
+    procs.append(b)
+    st = states.wait_for(lambda m: "previous instance" in m.last_event, 12.0, "B adopted")
+    assert magnet_on(st, 2) and slot(st, 2).declared_mass == pytest.approx(0.035)
+    assert not any(magnet_on(st, k) for k in (1, 3, 4, 5, 6, 7, 8))
+    a.kill9()
+    mags = peer.collect(MagnetCommand, names.MAGNETS, names.QOS_LATCHED)
+    m = mags.wait_count(1, 5.0)[-1]  # B's latched command
+    assert m.duty[1] == pytest.approx(1.0)
+    b.stop_clean()
+
+
+def test_nothing_is_published_on_the_magnets_while_nothing_is_known(peer, procs, tmp_path):
+    sm = slot_manager(tmp_path, adoption_timeout_s=1.0).start()
+    procs.append(sm)
+    mags = peer.collect(MagnetCommand, names.MAGNETS, names.QOS_LATCHED)
+    states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
+    st = states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "adoption by timeout")
+    assert "unknown" in st.last_event
+    states.clear()
+    states.wait_count(1, 5.0)  # one more low-rate state: well after adoption
+    assert len(mags) == 0
+    # The board comes up and reports slot 7 ON: adopted and kept ON, others OFF.
+    board = EchoBoard(peer, initial=(0.0,) * 6 + (1.0, 0.0))
+    st = states.wait_for(lambda m: magnet_on(m, 7), 5.0, "slot 7 adopted from the board")
+    m = mags.wait_count(1, 5.0)[0]
+    assert list(m.duty) == [0.0] * 6 + [1.0, 0.0]
+    assert board.duty[6] == 1.0
+    sm.stop_clean()
+
+
+def test_emergency_and_link_loss_do_not_release(peer, procs, tmp_path):
+    board = EchoBoard(peer)
+    sm = slot_manager(tmp_path).start()
+    procs.append(sm)
+    sm.wait_discoverable(peer)
+    states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
+    diags = peer.collect(DiagnosticArray, names.DIAGNOSTICS, 10)
+    states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "adoption")
+    assert set_slot(peer, 4, mass=0.030).success
+    mags = peer.collect(MagnetCommand, names.MAGNETS, names.QOS_LATCHED)
+    mags.wait_for(lambda m: m.duty[3] == 1.0, 5.0, "slot 4 on")
+    eso = peer.publisher(EsoState, names.ESO, names.QOS_STREAM)
+    for _ in range(20):
+        eso.publish(EsoState(mode=EsoState.MODE_EMERGENCY))
+    board.link_up = False
+    diags.wait_for(lambda d: any("slot_manager" in s.name and s.level == b"\x01"
+                                 and "link" in s.message for s in d.status), 10.0,
+                   "a link-loss WARN")
+    st = states.last()
+    assert magnet_on(st, 4)
+    assert all(m.duty[3] == 1.0 for m in mags.messages)
+    sm.stop_clean()
+
+
+def test_eso_step_gives_mass_and_slot_and_a_drop_raises_a_warning(peer, procs, tmp_path):
+    """Synthetic 100 Hz ESO (the controller's topic, stand-in): a 45 g load on slot 3, then it
+    slips off with the magnet still on."""
+    EchoBoard(peer)
+    sm = slot_manager(tmp_path).start()
+    procs.append(sm)
+    sm.wait_discoverable(peer)
+    states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
+    diags = peer.collect(DiagnosticArray, names.DIAGNOSTICS, 10)
+    states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "adoption")
+    assert set_slot(peer, 3, mass=0.040).success
+    pub = peer.publisher(EsoState, names.ESO, names.QOS_STREAM)
+    base = [0.002, -0.001]
+    torque = list(base)
+    sent = [0]
+    lock = threading.Lock()
+
+    def tick() -> None:
+        msg = EsoState(mode=EsoState.MODE_ARMED)
+        msg.header.stamp = peer.node.get_clock().now().to_msg()
+        with lock:
+            msg.disturbance_torque = [torque[0], torque[1], 0.0]
+            sent[0] += 1
+        pub.publish(msg)
+
+    timer = peer.node.create_timer(0.01, tick)
+    try:
+        # 1 s of the base torque for the baseline (settle time 0.4 s), then the load.
+        wait_until(lambda: sent[0] >= 100, 10.0, what="100 ESO samples")
+        tau = load_torque_frd(0.045, (3,), SlotParams())
+        with lock:
+            torque[:] = [base[0] + tau[0], base[1] + tau[1]]
+        st = states.wait_for(lambda m: slot(m, 3).load == SlotState.LOAD_ATTACHED, 10.0,
+                             "slot 3 attached")
+        assert slot(st, 3).estimated_mass == pytest.approx(0.045, rel=0.1)
+        assert slot(st, 3).declared_mass == pytest.approx(0.040)
+        assert "slot 3" in st.last_event
+        with lock:
+            torque[:] = base
+        st = states.wait_for(lambda m: slot(m, 3).load == SlotState.LOAD_DROPPED, 10.0,
+                             "slot 3 dropped")
+        assert magnet_on(st, 3) and slot(st, 3).duty == pytest.approx(1.0)
+        assert "UNEXPECTED DROP" in st.last_event
+        diags.wait_for(lambda d: any(s.level == b"\x01" and "slot 3" in s.message
+                                     for s in d.status), 5.0, "a drop WARN")
+    finally:
+        peer.node.destroy_timer(timer)
+    sm.stop_clean()
+
+
+def test_bad_parameter_exits_with_a_clear_message(tmp_path):
+    sm = slot_manager(tmp_path, hold_duty=0.9, pull_in_duty=0.5).start()
+    code = sm.proc.wait(20)
+    assert code == 2
+    assert "hold_duty = 0.9: expected <= pull_in_duty = 0.5" in sm.log()
