@@ -159,6 +159,31 @@ class ControllerConfig:
     position: PositionHoldConfig = field(default_factory=PositionHoldConfig)
 
 
+@dataclass(frozen=True)
+class SchedulingConfig:
+    """How the attitude_controller node runs the core (parameters ``scheduling.*``; node only).
+
+    The node steps the controller on every new state at once and, in between, on a fixed-rate
+    tick (predict-only ESO steps) so commands leave at least at ``rate_hz``.
+    """
+
+    rate_hz: float = spec(200.0, "Hz", "fixed tick rate of predict-only steps (200 default, "
+                          "500 supported)", lo=10.0, hi=2000.0)
+    mode: str = spec("thread", "", "thread: a dedicated control thread sleeping to absolute "
+                     "monotonic deadlines (low jitter); timer: an rclpy timer (needed with "
+                     "use_sim_time). Read-only at run time", choices=("thread", "timer"))
+    gc_control: bool = spec(True, "", "freeze start-up objects and run the garbage collector "
+                            "in small steps right after a tick instead of at random times "
+                            "(read-only at run time)")
+    eso_every: int = spec(1, "", "publish control/eso every N-th step (1: every step)", lo=1,
+                          hi=1000)
+    diagnostics_rate_hz: float = spec(1.0, "Hz", "rate of /diagnostics", lo=0.1, hi=50.0)
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
 # ----------------------------------------------------------------------------------------------
 # inputs and outputs
 # ----------------------------------------------------------------------------------------------

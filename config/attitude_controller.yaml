@@ -1,0 +1,53 @@
+# attitude_controller parameters (ROS 2 parameter file; `/**` so any namespace works).
+# Start with the vehicle file too:
+#   ros2 run ductopus_ros attitude_controller --ros-args --params-file config/ductopus.yaml \
+#       --params-file config/attitude_controller.yaml
+# Values equal the defaults of ductopus_ros.core.controller (ControllerConfig, SchedulingConfig);
+# test_controller_core.py keeps them equal. Angles in rad, torques in N m, SI units throughout.
+/**:
+  ros__parameters:
+    controller_type: ladrc               # ladrc (paper Sec. V) or pid (baseline for benchmarks)
+    torque_limit_n_m: [0.12, 0.12, 0.2]  # torque demand limit roll, pitch, yaw (roll/pitch: vane authority)
+    thrust_max_n: 30.0                   # thrust demand limit
+    tilt_max_rad: 0.5                    # roll/pitch reference limit
+    arm_tilt_max_rad: 0.35               # arming refused when more tilted than this
+    achieved_timeout_s: 0.05             # older achieved wrench ignored: ESO fed the limited demand instead
+    ladrc:
+      # Bandwidth tuning (Gao 2003): k_p = w_c^2, k_d = 2 w_c; ESO poles at exp(-w_o h).
+      # Tuned on the roll-axis model (20 ms servo lag, 860 unit/s slew, 120 Hz mocap, 5 ms latency,
+      # mocap noise): faster observers turn mocap noise into torque noise that eats the servo slew.
+      w_c_rad_s: [12.0, 12.0, 6.0]
+      w_o_rad_s: [36.0, 36.0, 24.0]      # must be >= w_c (rejected otherwise)
+      b0_scale: [1.0, 1.0, 1.0]          # b0 = scale / inertia (body.inertia_kg_m2)
+      discretization: current            # current (paper: exact ZOH + current correction) | euler
+      actuator_model: true               # ESO input = achieved torque through the servo/rotor lag model
+    pid:
+      # Baseline: tau = I (kp e + kd (r' - rate) + ki int e); poles -w, -w, -w/2 with
+      # w = 8 rad/s (roll/pitch), 5 rad/s (yaw): the best PID of the same tuning sweep.
+      kp_1_s2: [128.0, 128.0, 50.0]
+      kd_1_s: [20.0, 20.0, 12.5]
+      ki_1_s3: [256.0, 256.0, 62.5]
+      integral_limit_n_m: [0.12, 0.12, 0.2]
+    failsafe:
+      mocap_period_s: 0.008333333333333333   # 120 Hz state stream
+      stale_frames: 3                    # no fresh valid state for 3 frames (25 ms) -> FAILSAFE
+      thrust_fraction: 0.8               # thrust ramps down to 0.8 x hover thrust ...
+      ramp_s: 1.0                        # ... over 1 s (level attitude, yaw held)
+      timeout_s: 3.0                     # then DISARMED (rotors off); re-arm needs a fresh state
+    altitude:                            # altitude hold (AttitudeSetpoint.thrust_mode = THRUST_ALTITUDE)
+      w_c_rad_s: 2.5
+      w_o_rad_s: 10.0                    # its ESO absorbs gravity and added payload mass
+      climb_rate_max_m_s: 1.0
+      tilt_compensation_min: 0.7
+    position:                            # position hold (AttitudeSetpoint.position_hold = true)
+      kp_1_s2: 1.2
+      kd_1_s: 1.8
+      ki_1_s3: 0.1
+      integral_limit_m_s2: 1.0
+      tilt_max_rad: 0.2
+    scheduling:
+      rate_hz: 200.0                     # predict-only tick rate between states (500 supported)
+      mode: thread                       # thread (absolute deadlines) | timer (rclpy; forced with use_sim_time)
+      gc_control: true                   # gc frozen after start-up, young-generation collections after ticks
+      eso_every: 1                       # publish control/eso every N-th step
+      diagnostics_rate_hz: 1.0

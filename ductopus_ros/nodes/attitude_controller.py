@@ -1,0 +1,354 @@
+"""attitude_controller: LADRC (paper Sec. V) / PID attitude control with arming, failsafe, e-stop.
+
+Thin wiring around :class:`ductopus_ros.core.controller.AttitudeController`:
+
+* ``state`` (AttitudeState) -> a control step at once (ESO correction + output), so the
+  pose-to-command latency is compute time, not a wait for the next tick;
+* a fixed-rate tick (``scheduling.rate_hz``, 200 Hz default) in between -> predict-only steps
+  with the real elapsed time; by default a dedicated thread sleeping to absolute monotonic
+  deadlines (``scheduling.mode: thread``), or an rclpy timer (``timer``, used with sim time);
+* ``control/setpoint`` (AttitudeSetpoint) and ``actuators/command`` (the allocator's achieved
+  wrench, fed to the ESO) are stored and used by the next step;
+* out: ``control/wrench`` (WrenchStamped, body FRD: force = (0, 0, -thrust_n), torque in N m;
+  header.stamp = the stamp of the state sample the command derives from, for latency tracing;
+  frame_id ``frd``), ``control/eso`` (EsoState incl. the mode) published *before* the wrench of the
+  same step, and /diagnostics;
+* services ``control/arm`` (SetBool: true arms - refused with a reason unless the state is fresh,
+  valid and level; false disarms and clears FAILSAFE / EMERGENCY latches) and
+  ``control/emergency_stop`` (Trigger: the zero wrench and EMERGENCY mode are published inside
+  the service call, before the response).
+"""
+from __future__ import annotations
+
+import gc
+import math
+import threading
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from std_srvs.srv import SetBool, Trigger
+
+from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState, EsoState
+
+from .. import names, node_util
+from ..core.controller import (
+    MODE_ARMED, MODE_DISARMED, MODE_EMERGENCY, MODE_FAILSAFE, MODE_NAMES, AttitudeController,
+    ControlOutput, ControllerConfig, SchedulingConfig, Setpoint, StateSample,
+)
+
+OK, WARN, ERROR = 0, 1, 2
+BODY_FRAME = "frd"
+
+
+def _stamp_s(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+class AttitudeControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("attitude_controller")
+        self.vehicle = node_util.declare_vehicle(self)
+        self.config = node_util.declare_dataclass(self, ControllerConfig)
+        self.sched = node_util.declare_dataclass(self, SchedulingConfig, "scheduling.")
+        self.core = AttitudeController(self.vehicle, self.config)
+        self._lock = threading.Lock()
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        if self._sim_time:
+            self._now = lambda: self.get_clock().now().nanoseconds * 1e-9
+        else:
+            self._now = time.monotonic
+
+        self._setpoint: Setpoint | None = None
+        self._achieved: tuple[float, np.ndarray] | None = None
+        self._achieved_at = -math.inf
+        self._source_stamp = None          # builtin_interfaces/Time of the state behind the output
+        self._source_stamp_s = math.nan
+        self._published = 0
+        self._rejected_msgs = 0
+        self._last_mode = self.core.mode
+        self._tick_late_s: list[float] = []
+        self._step_cost_s: list[float] = []
+        self._overruns = 0
+        self._ticks = 0
+
+        self.pub_wrench = self.create_publisher(WrenchStamped, names.WRENCH, names.QOS_STREAM)
+        self.pub_eso = self.create_publisher(EsoState, names.ESO, names.QOS_STREAM)
+        self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
+        self.create_subscription(AttitudeState, names.STATE, self._on_state, names.QOS_STREAM)
+        self.create_subscription(AttitudeSetpoint, names.SETPOINT, self._on_setpoint,
+                                 names.QOS_RELIABLE)
+        self.create_subscription(ActuatorCommand, names.ACTUATORS, self._on_actuators,
+                                 names.QOS_STREAM)
+        self.create_service(SetBool, names.ARM, self._on_arm)
+        self.create_service(Trigger, names.EMERGENCY_STOP, self._on_estop)
+        node_util.on_dataclass_change(self, ControllerConfig, "", self._apply_config)
+        self.add_on_set_parameters_callback(self._check_scheduling)
+        self.create_timer(1.0 / self.sched.diagnostics_rate_hz, self._diagnostics)
+
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._timer = None
+        mode = "timer" if self._sim_time else self.sched.mode
+        if mode == "thread":
+            self._thread = threading.Thread(target=self._control_thread, name="control",
+                                            daemon=True)
+        else:
+            self._timer = self.create_timer(self.sched.period_s, self._tick)
+        if self.sched.gc_control:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+        if self._thread is not None:
+            self._thread.start()
+        self.get_logger().info(
+            f"attitude_controller: {self.config.controller_type} at {self.sched.rate_hz:g} Hz "
+            f"({mode}{', gc controlled' if self.sched.gc_control else ''}), w_c "
+            f"{list(self.config.ladrc.w_c_rad_s)} w_o {list(self.config.ladrc.w_o_rad_s)} rad/s, "
+            f"failsafe after {self.config.failsafe.stale_frames} frames "
+            f"({self.config.failsafe.stale_after_s * 1e3:.0f} ms)")
+
+    # --- parameters -------------------------------------------------------------------------
+    def _apply_config(self, config: ControllerConfig) -> None:
+        with self._lock:
+            self.core.set_config(config)
+            self.config = config
+        self.get_logger().info(f"parameters applied ({config.controller_type})")
+
+    def _check_scheduling(self, changes: list) -> SetParametersResult:
+        for p in changes:
+            if p.name in ("scheduling.mode", "scheduling.gc_control") and \
+                    p.value != getattr(self.sched, p.name.split(".", 1)[1]):
+                return SetParametersResult(
+                    successful=False, reason=f"{p.name} is read-only at run time: restart the node")
+        mine = {p.name: p.value for p in changes if p.name.startswith("scheduling.")}
+        if mine:
+            try:
+                sched = node_util.read_dataclass(self, SchedulingConfig, "scheduling.", mine)
+            except node_util.P.ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            self.sched = sched
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = self.create_timer(sched.period_s, self._tick)
+        return SetParametersResult(successful=True)
+
+    # --- inputs -----------------------------------------------------------------------------
+    def _on_state(self, msg: AttitudeState) -> None:
+        av, p, v = msg.angular_velocity, msg.position, msg.velocity
+        sample = StateSample(_stamp_s(msg.header.stamp), msg.roll, msg.pitch, msg.yaw,
+                             (av.x, av.y, av.z), (p.x, p.y, p.z), (v.x, v.y, v.z),
+                             bool(msg.tracking_valid and not msg.stale))
+        with self._lock:
+            t0 = time.perf_counter()
+            out = self.core.step(self._now(), sample, self._setpoint, self._achieved_fresh())
+            if out.measurement_used:
+                self._source_stamp = msg.header.stamp
+                self._source_stamp_s = out.source_stamp_s
+            self._publish(out)
+            self._record_cost(time.perf_counter() - t0)
+
+    def _on_setpoint(self, msg: AttitudeSetpoint) -> None:
+        sp = Setpoint(msg.roll, msg.pitch, msg.yaw, msg.yaw_rate, msg.thrust, int(msg.thrust_mode),
+                      msg.altitude, msg.climb_rate, bool(msg.position_hold),
+                      (msg.position.x, msg.position.y, msg.position.z))
+        if not sp.finite():
+            # Dropped and counted here too, so a NaN never replaces the last good setpoint.
+            self._rejected_msgs += 1
+            self.get_logger().warning("setpoint with NaN/inf or unknown thrust mode dropped",
+                                      throttle_duration_sec=2.0)
+            return
+        self._setpoint = sp
+
+    def _on_actuators(self, msg: ActuatorCommand) -> None:
+        tau = msg.torque_achieved
+        vals = (msg.thrust_achieved, tau.x, tau.y, tau.z)
+        if not all(math.isfinite(x) for x in vals):
+            self._rejected_msgs += 1
+            return
+        self._achieved = (msg.thrust_achieved, np.array((tau.x, tau.y, tau.z)))
+        self._achieved_at = self._now()
+
+    def _achieved_fresh(self) -> tuple[float, np.ndarray] | None:
+        if self._now() - self._achieved_at <= self.config.achieved_timeout_s:
+            return self._achieved
+        return None
+
+    # --- ticks ------------------------------------------------------------------------------
+    def _tick(self) -> None:
+        with self._lock:
+            t0 = time.perf_counter()
+            out = self.core.step(self._now(), None, self._setpoint, self._achieved_fresh())
+            self._publish(out)
+            self._record_cost(time.perf_counter() - t0)
+        self._ticks += 1
+
+    def _control_thread(self) -> None:
+        """Predict-only steps at absolute monotonic deadlines (no drift, no accumulated lateness)."""
+        period = self.sched.period_s
+        deadline = time.monotonic() + period
+        n = 0
+        while not self._stop.is_set():
+            delay = deadline - time.monotonic()
+            if delay > 0.0:
+                if self._stop.wait(delay):
+                    break
+            if not self.context.ok():      # shutting down: rclpy is gone, stop quietly
+                break
+            now = time.monotonic()
+            late = now - deadline
+            try:
+                self._tick()
+            except Exception as exc:  # never let the control thread die silently
+                if self._stop.is_set() or not self.context.ok():
+                    break
+                self.get_logger().error(f"control tick failed: {exc!r}", throttle_duration_sec=1.0)
+            self._tick_late_s.append(late)
+            if len(self._tick_late_s) > 4000:
+                del self._tick_late_s[:2000]
+            period = self.sched.period_s
+            deadline += period
+            if time.monotonic() > deadline:          # fell behind: skip, do not burst
+                self._overruns += 1
+                deadline = time.monotonic() + period
+            n += 1
+            if self.sched.gc_control:
+                # Young-generation collection right after a tick, when the next deadline is
+                # furthest away; everything from start-up is frozen out of the collector.
+                if n % 20 == 0:
+                    gc.collect(0)
+                if n % 2000 == 0:
+                    gc.collect(1)
+
+    # --- outputs ----------------------------------------------------------------------------
+    def _publish(self, out: ControlOutput) -> None:
+        """Publish control/eso then control/wrench for one step (caller holds the lock)."""
+        self._published += 1
+        if out.mode != self._last_mode:
+            self._log_mode(out.mode)
+        if out.mode != self._last_mode or self._published % self.sched.eso_every == 0:
+            self.pub_eso.publish(self._eso_msg(out))
+        self._last_mode = out.mode
+        w = WrenchStamped()
+        if self._source_stamp is not None:
+            w.header.stamp = self._source_stamp
+        else:
+            w.header.stamp = self.get_clock().now().to_msg()
+        w.header.frame_id = BODY_FRAME
+        w.wrench.force.z = -out.thrust_n
+        tau = out.torque_frd
+        w.wrench.torque.x, w.wrench.torque.y, w.wrench.torque.z = float(tau[0]), float(tau[1]), float(tau[2])
+        self.pub_wrench.publish(w)
+
+    def _eso_msg(self, out: ControlOutput) -> EsoState:
+        e = out.eso
+        m = EsoState()
+        if self._source_stamp is not None:
+            m.header.stamp = self._source_stamp
+        else:
+            m.header.stamp = self.get_clock().now().to_msg()
+        m.header.frame_id = BODY_FRAME
+        m.mode = e.mode
+        m.controller = e.controller
+        m.reference, m.z1, m.z2, m.z3 = list(e.reference), list(e.z1), list(e.z2), list(e.z3)
+        m.u0, m.u, m.b0 = list(e.u0), list(e.u), list(e.b0)
+        m.disturbance_torque = list(e.disturbance_torque)
+        m.altitude_active = e.altitude_active
+        m.altitude_disturbance = e.altitude_disturbance
+        m.estimated_mass = e.estimated_mass
+        m.steps = e.steps
+        m.predict_only_steps = e.predict_only_steps
+        m.rejected_inputs = e.rejected_inputs + self._rejected_msgs
+        return m
+
+    def _log_mode(self, mode: int) -> None:
+        text = f"mode {MODE_NAMES[self._last_mode]} -> {MODE_NAMES[mode]}: {self.core.mode_reason}"
+        if mode in (MODE_FAILSAFE, MODE_EMERGENCY):
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
+
+    def _record_cost(self, dt: float) -> None:
+        self._step_cost_s.append(dt)
+        if len(self._step_cost_s) > 4000:
+            del self._step_cost_s[:2000]
+
+    # --- services ---------------------------------------------------------------------------
+    def _on_arm(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        with self._lock:
+            now = self._now()
+            if request.data:
+                ok, reason = self.core.arm(now)
+            else:
+                was = self.core.mode
+                self.core.disarm()
+                ok, reason = True, f"disarmed (was {MODE_NAMES[was]})"
+                self._publish(self.core.step(now, None, self._setpoint, None))
+        # (rclpy forbids one logging call site with two severities: two calls)
+        if ok:
+            self.get_logger().info(f"arm request {request.data}: accepted: {reason}")
+        else:
+            self.get_logger().warning(f"arm request {request.data}: refused: {reason}")
+        response.success = ok
+        response.message = reason
+        return response
+
+    def _on_estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            out = self.core.emergency_stop(self._now())
+            self._publish(out)
+        self.get_logger().warning("EMERGENCY STOP: rotors to zero, latched (disarm to clear)")
+        response.success = True
+        response.message = "emergency stop latched: zero rotor demand published; disarm to clear"
+        return response
+
+    # --- diagnostics ------------------------------------------------------------------------
+    def _diagnostics(self) -> None:
+        with self._lock:
+            core = self.core
+            mode = core.mode
+            age = core.measurement_age_s(self._now())
+            late = np.array(self._tick_late_s[-2000:]) * 1e6
+            cost = np.array(self._step_cost_s[-2000:]) * 1e6
+            values = {
+                "mode": MODE_NAMES[mode], "reason": core.mode_reason,
+                "controller": self.config.controller_type, "rate_hz": self.sched.rate_hz,
+                "steps": core.steps, "predict_only_steps": core.predict_only_steps,
+                "rejected_inputs": core.rejected_inputs + self._rejected_msgs,
+                "failsafe_count": core.failsafe_count,
+                "state_age_ms": f"{age * 1e3:.1f}" if math.isfinite(age) else "never",
+                "tick_overruns": self._overruns,
+                "tick_late_p99_us": f"{np.percentile(late, 99):.0f}" if late.size else "n/a",
+                "step_cost_p50_us": f"{np.percentile(cost, 50):.0f}" if cost.size else "n/a",
+                "step_cost_p99_us": f"{np.percentile(cost, 99):.0f}" if cost.size else "n/a",
+            }
+        if mode == MODE_EMERGENCY:
+            level, text = ERROR, "emergency stop latched"
+        elif mode == MODE_FAILSAFE:
+            level, text = ERROR, f"failsafe: {core.mode_reason}"
+        elif mode == MODE_ARMED:
+            level, text = OK, "armed"
+        elif not math.isfinite(age) or age > self.config.failsafe.stale_after_s:
+            level, text = WARN, "disarmed, no fresh state"
+        else:
+            level, text = OK, "disarmed, state fresh"
+        node_util.publish_diagnostics(
+            self, self.pub_diag, [node_util.diagnostic_status(self, level, text, values)])
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        if self.sched.gc_control:
+            gc.enable()
+
+
+def main(args: list[str] | None = None) -> int:
+    return node_util.run(AttitudeControllerNode, args=args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
