@@ -2,15 +2,16 @@
 and the lost-pilot flag out."""
 from __future__ import annotations
 
+import math
 import threading
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import Joy
 from std_msgs.msg import Bool
-from std_srvs.srv import SetBool, Trigger
 
-from ductopus_interfaces.msg import AttitudeSetpoint
+from ductopus_interfaces.msg import AttitudeSetpoint, AttitudeState
 from ductopus_ros import names
 from harness import CONFIG, NodeProcess, wait_until
 
@@ -92,45 +93,83 @@ def test_joy_maps_to_limited_setpoint_and_timeout_levels_it_with_lost_flag(peer,
     node.stop_clean()
 
 
-def test_arm_and_kill_switches_reach_the_controller_services(peer, procs):
-    calls: list[tuple[str, object]] = []
+class StateStream:
+    """A mocap stand-in: a level, valid vehicle state at 100 Hz (1 m up, yaw 0.4 rad)."""
 
-    def on_arm(req, resp):
-        calls.append(("arm", req.data))
-        resp.success, resp.message = True, "armed" if req.data else "disarmed"
-        return resp
+    def __init__(self, peer) -> None:
+        self.peer = peer
+        self.pub = peer.publisher(AttitudeState, names.STATE, names.QOS_STREAM)
+        self.timer = peer.node.create_timer(0.01, self._tick)
+        self.count = 0
 
-    def on_kill(req, resp):
-        calls.append(("kill", None))
-        resp.success, resp.message = True, "rotors stopped (latched)"
-        return resp
+    def _tick(self) -> None:
+        m = AttitudeState()
+        m.header.stamp = self.peer.node.get_clock().now().to_msg()
+        m.header.frame_id = "ned"
+        m.orientation.w = math.cos(0.2)
+        m.orientation.z = math.sin(0.2)
+        m.yaw = 0.4
+        m.position.z = -1.0
+        m.tracking_valid = True
+        m.frame_number = self.count
+        self.count += 1
+        self.pub.publish(m)
 
-    peer.node.create_service(SetBool, names.ARM, on_arm)
-    peer.node.create_service(Trigger, names.EMERGENCY_STOP, on_kill)
+    def stop(self) -> None:
+        self.timer.cancel()
+
+
+def test_arm_and_kill_switches_reach_the_real_attitude_controller(peer, procs):
+    """teleop + the installed attitude_controller: the switches arm, disarm and e-stop it, and
+    the sticks' thrust reaches its wrench output."""
+    wrench = peer.collect(WrenchStamped, names.WRENCH, names.QOS_STREAM)
+    state = StateStream(peer)
+    # a generous stale limit: the test's Python state stream may jitter on a busy machine
+    ctrl = NodeProcess("attitude_controller", params_files=[CONFIG / "attitude_controller.yaml"],
+                       params={"failsafe.stale_frames": 120})
+    procs.append(ctrl.start())
+    ctrl.wait_discoverable(peer)
     node = start_teleop(peer, procs)
     joy = JoyStream(peer)
     setpoints = peer.collect(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
-    setpoints.wait_count(3, 10.0)          # Joy flowing, baseline taken
-    # arm with the throttle up is refused by the teleop itself: no call
+    # disarmed: the yaw reference follows the measured yaw (no yaw jump at arming)
+    setpoints.wait_for(lambda m: abs(m.yaw - 0.4) < 1e-9, 10.0, "yaw reference = measured yaw")
+    # arming with the throttle up is refused by the teleop itself: no call reaches the controller
     joy.set(axes=[0.0, 0.5, 0.0, 0.0])
     setpoints.wait_for(lambda m: m.thrust > 18.0, 5.0, "throttle up")
     joy.set(axes=[0.0, 0.5, 0.0, 0.0], pressed={ARM})
     node.wait_log("throttle stick is not low", 5.0)
-    assert calls == []
+    assert "arm request" not in ctrl.log()
     joy.set(axes=[0.0, -1.0, 0.0, 0.0])
     setpoints.clear()
     setpoints.wait_for(lambda m: m.thrust == 0.0, 5.0, "throttle low, arm released")
     joy.set(axes=[0.0, -1.0, 0.0, 0.0], pressed={ARM})
-
-    def wait(what):
-        wait_until(lambda: what in calls, 5.0, what=f"the call {what} at the controller")
-
-    wait(("arm", True))
+    ctrl.wait_log("arm request True: accepted", 5.0)
+    node.wait_log("arm: accepted", 5.0)
+    # throttle to the centre: hover thrust reaches the controller's wrench demand
+    joy.set(axes=[0.0, 0.0, 0.0, 0.0])
+    wrench.clear()
+    w = wrench.wait_for(lambda m: abs(-m.wrench.force.z - 15.6) < 0.3, 5.0, "hover thrust demand")
+    assert abs(w.wrench.torque.z) < 0.2
     joy.set(pressed={DISARM})
-    wait(("arm", False))
-    joy.set(pressed={KILL})
-    wait(("kill", None))
+    ctrl.wait_log("arm request False: accepted", 5.0)
+    joy.set(axes=[0.0, -1.0, 0.0, 0.0])
+    setpoints.clear()
+    setpoints.wait_for(lambda m: m.thrust == 0.0, 5.0, "throttle low again")
+    joy.set(axes=[0.0, -1.0, 0.0, 0.0], pressed={ARM})
+    wait_until(lambda: ctrl.log().count("arm request True: accepted") == 2, 5.0,
+               what="the second arm at the controller")
+    joy.set(axes=[0.0, 0.0, 0.0, 0.0])
+    wrench.clear()
+    wrench.wait_for(lambda m: -m.wrench.force.z > 15.0, 5.0, "flying again")
+    # kill switch: emergency stop latched, demand to zero
+    joy.set(axes=[0.0, 0.0, 0.0, 0.0], pressed={KILL})
+    ctrl.wait_log("EMERGENCY STOP", 5.0)
     node.wait_log("emergency_stop: accepted", 5.0)
-    assert calls == [("arm", True), ("arm", False), ("kill", None)]
+    wrench.clear()
+    wrench.wait_count(5, 5.0)
+    assert all(m.wrench.force.z == 0.0 for m in wrench.messages[-3:])
     joy.stop()
+    state.stop()
     node.stop_clean()
+    ctrl.stop_clean()
