@@ -15,18 +15,19 @@
     ladrc:
       # Bandwidth tuning (Gao 2003): k_p = w_c^2, k_d = 2 w_c; ESO poles at exp(-w_o h).
       # Tuned on the roll-axis model (20 ms servo lag, 860 unit/s slew, 120 Hz mocap, 5 ms latency,
-      # mocap noise): faster observers turn mocap noise into torque noise that eats the servo slew.
-      w_c_rad_s: [12.0, 12.0, 6.0]
-      w_o_rad_s: [36.0, 36.0, 24.0]      # must be >= w_c (rejected otherwise)
+      # 1e-4 rad mocap noise) and checked in the 6-DOF core simulator on the 25/35/45/65 g attach
+      # sequence; w_c is bounded by the servo lag/slew. With much noisier mocap use w_o = 3-4 w_c.
+      w_c_rad_s: [10.0, 10.0, 6.0]
+      w_o_rad_s: [50.0, 50.0, 30.0]      # must be >= w_c (rejected otherwise); 5 x w_c
       b0_scale: [1.0, 1.0, 1.0]          # b0 = scale / inertia (body.inertia_kg_m2)
       discretization: current            # current (paper: exact ZOH + current correction) | euler
       actuator_model: true               # ESO input = achieved torque through the servo/rotor lag model
     pid:
       # Baseline: tau = I (kp e + kd (r' - rate) + ki int e); poles -w, -w, -w/2 with
-      # w = 8 rad/s (roll/pitch), 5 rad/s (yaw): the best PID of the same tuning sweep.
-      kp_1_s2: [128.0, 128.0, 50.0]
-      kd_1_s: [20.0, 20.0, 12.5]
-      ki_1_s3: [256.0, 256.0, 62.5]
+      # w = 10 rad/s (roll/pitch), 5 rad/s (yaw): among the best PIDs of the same tuning sweep.
+      kp_1_s2: [200.0, 200.0, 50.0]
+      kd_1_s: [25.0, 25.0, 12.5]
+      ki_1_s3: [500.0, 500.0, 62.5]
       integral_limit_n_m: [0.12, 0.12, 0.2]
     failsafe:
       mocap_period_s: 0.008333333333333333   # 120 Hz state stream

@@ -66,14 +66,15 @@ def _pid_defaults(w: tuple[float, ...], a: float = 0.5) -> tuple[tuple[float, ..
     return tuple(round(v[0], 6) for v in g), tuple(round(v[1], 6) for v in g), tuple(round(v[2], 6) for v in g)
 
 
-# Defaults tuned on the roll axis model of simulate_roll_load_step (servo 20 ms lag + 860 unit/s
-# slew, 120 Hz mocap with 5 ms latency and 0.001 rad noise, 30 Hz rate filter): the best of a
-# sweep by IAE of the 65 g attach for each controller (scripts/bench_control.py --sweep).
-# w_o = 3 w_c: faster observers amplify the mocap noise into torque noise that eats the servo's
-# slew budget; w_c is bounded by the servo lag.
-_W_C = (12.0, 12.0, 6.0)
-_W_O = (36.0, 36.0, 24.0)
-_PID_KP, _PID_KD, _PID_KI = _pid_defaults((8.0, 8.0, 5.0))
+# Defaults: tuned on the roll-axis model of simulate_roll_load_step (servo 20 ms lag + 860 unit/s
+# slew, 120 Hz mocap with 5 ms latency and 1e-4 rad noise, 30 Hz rate filter) by a sweep over the
+# 65 g attach (scripts/bench_control.py --sweep), then checked in the 6-DOF core simulator
+# (core/simulator.py) on the paper's 25/35/45/65 g sequence: w_c = 14, w_o = 70 is best on the
+# axis model but limit-cycles in the full simulator; w_c = 10, w_o = 5 w_c keeps margin (servo
+# lag and slew bound w_c; faster observers turn mocap noise into torque noise that eats the slew).
+_W_C = (10.0, 10.0, 6.0)
+_W_O = (50.0, 50.0, 30.0)
+_PID_KP, _PID_KD, _PID_KI = _pid_defaults((10.0, 10.0, 5.0))
 
 
 @dataclass(frozen=True)
@@ -106,7 +107,7 @@ class LadrcConfig:
 class PidConfig:
     """PID baseline per axis [roll, pitch, yaw] in acceleration units times inertia (``pid.*``).
 
-    Defaults place the rigid-body poles at -w, -w, -w/2 with w = 8 rad/s (roll, pitch) and
+    Defaults place the rigid-body poles at -w, -w, -w/2 with w = 10 rad/s (roll, pitch) and
     5 rad/s (yaw), the best PID of the same tuning sweep as the LADRC defaults.
     """
 
@@ -638,7 +639,7 @@ def simulate_roll_load_step(vehicle: VehicleParams, config: ControllerConfig, *,
                             duration_s: float = 2.5, mocap_rate_hz: float = 120.0,
                             mocap_latency_s: float = 0.005, control_rate_hz: float = 200.0,
                             physics_dt_s: float = 0.0005, recovery_band_deg: float = 0.5,
-                            measurement_noise_rad: float = 0.001, rate_cutoff_hz: float = 30.0,
+                            measurement_noise_rad: float = 0.0001, rate_cutoff_hz: float = 30.0,
                             seed: int = 1,
                             time_ticks: bool = False) -> AxisLoopResult:
     """Roll axis of the vehicle at hover with a step load torque (a load handed onto a slot).
@@ -647,7 +648,7 @@ def simulate_roll_load_step(vehicle: VehicleParams, config: ControllerConfig, *,
     :class:`Allocator` (vane angles), a first-order servo lag with the servo slew limit, and
     :func:`actuator_model.wrench_from_actuators` for the torque the vanes produce. The state is
     sampled at ``mocap_rate_hz`` with white attitude noise ``measurement_noise_rad`` (the mocap
-    emulator's default 0.001 rad) and delivered ``mocap_latency_s`` later; the body rate is the
+    emulator's default 1e-4 rad) and delivered ``mocap_latency_s`` later; the body rate is the
     difference of consecutive noisy angles, low-passed at ``rate_cutoff_hz`` as mocap_ingest does
     (0: raw difference). The controller steps on each sample and on a ``control_rate_hz`` tick in
     between (predict-only), fed the achieved torque of the allocator, as in the node graph.
