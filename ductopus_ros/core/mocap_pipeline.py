@@ -47,7 +47,7 @@ import numpy as np
 from . import frames as F
 from .params import spec
 
-UP_AXES = ("y", "z")
+UP_AXES = ("y_up", "z_up")   # not bare y / z: YAML 1.1 reads those as booleans
 SOURCES = ("natnet", "topic")
 TRANSPORTS = ("unicast", "multicast")
 
@@ -118,7 +118,7 @@ class FilterParams:
 class MocapIngestParams:
     source: str = spec("natnet", "", "natnet (Motive directly) or topic (PoseStamped from a ROS "
                        "mocap driver)", choices=SOURCES)
-    up_axis: str = spec("y", "", "Motive up axis: y (Motive default) or z", choices=UP_AXES)
+    up_axis: str = spec("y_up", "", "Motive up axis: y_up (Motive default) or z_up", choices=UP_AXES)
     diagnostics_period_s: float = spec(1.0, "s", "period of /diagnostics", lo=0.05, hi=60.0)
     latency_window: int = spec(4096, "samples", "samples kept for latency percentiles", lo=16,
                                hi=1000000)
@@ -137,21 +137,21 @@ def motive_to_ned(position: tuple[float, float, float], quat_xyzw: tuple[float, 
                   up_axis: str) -> tuple[np.ndarray, np.ndarray]:
     """Motive position / quaternion (qx, qy, qz, qw as NatNet sends) -> NED, q_ned_frd (w,x,y,z)."""
     q = (quat_xyzw[3], quat_xyzw[0], quat_xyzw[1], quat_xyzw[2])
-    if up_axis == "y":
+    if up_axis in ("y_up", "y"):
         return F.motive_yup_to_ned(position, q)
-    if up_axis == "z":
+    if up_axis in ("z_up", "z"):
         return F.motive_zup_to_ned(position, q)
-    raise ValueError(f"up_axis = {up_axis!r}: expected 'y' or 'z'")
+    raise ValueError(f"up_axis = {up_axis!r}: expected 'y_up' or 'z_up'")
 
 
 def ned_to_motive(position_ned, q_ned_frd, up_axis: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Inverse of :func:`motive_to_ned`: (position, (qx, qy, qz, qw)) in Motive coordinates."""
-    if up_axis == "y":
+    if up_axis in ("y_up", "y"):
         p, q = F.ned_to_motive_yup(position_ned, q_ned_frd)
-    elif up_axis == "z":
+    elif up_axis in ("z_up", "z"):
         p, q = F.ned_to_motive_zup(position_ned, q_ned_frd)
     else:
-        raise ValueError(f"up_axis = {up_axis!r}: expected 'y' or 'z'")
+        raise ValueError(f"up_axis = {up_axis!r}: expected 'y_up' or 'z_up'")
     return tuple(float(c) for c in p), (float(q[1]), float(q[2]), float(q[3]), float(q[0]))
 
 

@@ -69,7 +69,7 @@ class MotiveServer:
                  clock_frequency_hz: int = 10_000_000, client_timeout_s: float = 10.0,
                  marker_offsets_m: Sequence[Sequence[float]] = DEFAULT_MARKERS_M,
                  frame_rate_hz: float = 120.0, clock: Callable[[], float] = time.monotonic,
-                 socket_buffer_bytes: int = 1 << 20) -> None:
+                 socket_buffer_bytes: int = 1 << 20, max_capture_lag_s: float = 0.1) -> None:
         self.version = N.check_version(natnet_version)
         if clock_frequency_hz <= 0:
             raise ValueError(f"clock_frequency_hz = {clock_frequency_hz}: expected > 0")
@@ -88,6 +88,8 @@ class MotiveServer:
         self.stats = ServerStats()
         self.clients: dict[tuple[str, int], float] = {}
         self._last_frame: bytes | None = None
+        self._anchor: tuple[float, int] | None = None
+        self.max_capture_lag_s = float(max_capture_lag_s)
         self._models_changed_pending = False
 
         self._cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -120,6 +122,20 @@ class MotiveServer:
 
     def seconds_now(self) -> float:
         return self._clock() - self._clock_origin
+
+    def _capture_ticks(self, timestamp_s: float, received_ticks: int) -> int:
+        """Mid-exposure ticks following the caller's frame timestamps (a camera system exposes
+        on a steady clock even when the sender jitters), anchored to this server's clock and
+        re-anchored when they would lead the reception or lag it by over ``max_capture_lag_s``
+        (sender much slower than real time, or its time restarted)."""
+        f = self.clock_frequency_hz
+        if self._anchor is not None:
+            ts0, k0 = self._anchor
+            mid = k0 + int(round((timestamp_s - ts0) * f))
+            if mid <= received_ticks and received_ticks - mid <= self.max_capture_lag_s * f:
+                return mid
+        self._anchor = (timestamp_s, received_ticks)
+        return received_ticks
 
     # --- model -----------------------------------------------------------------------------
     def set_rigid_bodies(self, bodies: dict[str, int]) -> None:
@@ -260,7 +276,8 @@ class MotiveServer:
         now_ticks = self.ticks_now()
         t_tx = now_ticks if transmit_ticks is None else int(transmit_ticks)
         t_rx = t_tx if data_received_ticks is None else int(data_received_ticks)
-        t_mid = t_rx if mid_exposure_ticks is None else int(mid_exposure_ticks)
+        t_mid = self._capture_ticks(float(timestamp_s), t_rx) if mid_exposure_ticks is None \
+            else int(mid_exposure_ticks)
         params = N.FRAME_MODELS_CHANGED if (models_changed or self._models_changed_pending) else 0
         self._models_changed_pending = False
         rb = N.RigidBody(rb_id, pos, quat, float(mean_error_m),
@@ -285,8 +302,10 @@ class MotiveServer:
                    transmit_ticks: int | None = None, models_changed: bool = False) -> int:
         """Stream one frame (Motive coordinates); returns the number of datagrams sent.
 
-        Ticks default to this server's clock now (no exposure-to-transmit delay); pass
-        ``mid_exposure_ticks`` (e.g. ``ticks_at(t_capture)``) to emulate Motive's pipeline delay.
+        Transmit and data-received ticks default to this server's clock now; mid-exposure ticks
+        default to the clock of ``timestamp_s`` (steps between frames as the timestamps say,
+        anchored to now); pass ``mid_exposure_ticks`` (e.g. ``ticks_at(t_capture)``) to emulate
+        Motive's exposure-to-transmit delay explicitly.
         """
         frame = self.build_frame(frame_number, timestamp_s, position_m, quat_xyzw, tracking_valid,
                                  mean_error_m, mid_exposure_ticks, data_received_ticks,
