@@ -21,6 +21,7 @@ from .. import names, node_util
 from ..core.teleop import Action, PilotState, Teleop, TeleopOutput, TeleopParams, VehicleFeedback
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
+SERVICE_WAIT_S = 1.0       # an arm/kill request waits this long for its service to appear
 
 
 class TeleopNode(Node):
@@ -40,6 +41,7 @@ class TeleopNode(Node):
         self._lost_flag: bool | None = None
         self._service_failures = 0
         self._refusals = (0, 0)
+        self._pending: dict[str, tuple] = {}
         self._publish_lost(False)
         self._timer = self.create_timer(self.params.period_s, self._tick)
         self.create_timer(1.0, self._diagnostics)
@@ -74,6 +76,7 @@ class TeleopNode(Node):
         was = self.core.state
         out, actions = self.core.step(time.monotonic())
         self._act(actions)
+        self._retry_pending()
         if out.publish:
             self.pub_setpoint.publish(self._setpoint(out))
         if out.state is not was:
@@ -123,12 +126,29 @@ class TeleopNode(Node):
         self._refusals = refusals
 
     def _call(self, client, request, action: Action) -> None:
+        """Send now, or hold the request up to SERVICE_WAIT_S while the service is not (yet)
+        discovered; a newer arm/disarm replaces an older one."""
+        key = "kill" if action is Action.EMERGENCY_STOP else "arm"
         if not client.service_is_ready():
-            self._service_failures += 1
-            self.get_logger().error(f"{action.value}: service {client.srv_name} not available")
+            if key not in self._pending:
+                self.get_logger().warning(f"{action.value}: service {client.srv_name} not "
+                                          f"available yet; waiting up to {SERVICE_WAIT_S:g} s")
+            self._pending[key] = (client, request, action, time.monotonic() + SERVICE_WAIT_S)
             return
+        self._pending.pop(key, None)
         future = client.call_async(request)
         future.add_done_callback(lambda f: self._on_reply(f, action))
+
+    def _retry_pending(self) -> None:
+        now = time.monotonic()
+        for key, (client, request, action, deadline) in list(self._pending.items()):
+            if client.service_is_ready():
+                self._call(client, request, action)
+            elif now > deadline:
+                del self._pending[key]
+                self._service_failures += 1
+                self.get_logger().error(f"{action.value}: service {client.srv_name} not "
+                                        f"available after {SERVICE_WAIT_S:g} s: request dropped")
 
     def _on_reply(self, future, action: Action) -> None:
         try:
