@@ -92,11 +92,14 @@ def test_disarm_stops_the_rotors_and_bad_demands_are_dropped_and_counted():
 
 
 def test_core_command_watchdog_stops_rotors_but_keeps_magnets():
-    cfg = dataclasses.replace(HOVER, actuators=ActuatorParams(command_timeout_s=0.1))
-    sim = Simulator(V, cfg)
+    sim = Simulator(V, HOVER, command_timeout_s=0.1)
     sim.set_magnets([1.0] * 8)
     assert sim.attach_load([1], 0.03).success
-    sim.step(None, 0.2)
+    sim.step(None, 0.3)
+    assert sim.watchdog_trips == 0 and sim.armed        # hover start: holds until a first demand
+    sim.step(sim.demand, 0.09)
+    assert sim.armed
+    sim.step(None, 0.02)
     assert sim.watchdog_trips == 1 and not sim.armed
     assert sim.payloads.magnets.commanded == [1.0] * 8
 

@@ -87,16 +87,18 @@ class MocapEmulator:
         rng = self._rng
         self.frame_number += 1
         self.frames_captured += 1
-        # catch up without drifting if the caller was late by more than a period
-        self.next_capture_s += self.period_s
-        if self.next_capture_s <= now_s:
-            self.next_capture_s = now_s + self.period_s
+        # The frame carries its scheduled exposure time (exact 1/rate spacing, as Motive's);
+        # the pose is the one at the physics step at or just after it (< one step later).
+        t_cap = self.next_capture_s if self.next_capture_s <= now_s + 1e-12 else now_s
+        if now_s - t_cap > self.period_s:      # the caller skipped frames: restart the grid
+            t_cap = now_s
+        self.next_capture_s = t_cap + self.period_s
         # tracking-loss periods
-        if now_s >= self._next_loss_s:
-            self._lost_until_s = now_s + rng.expovariate(1.0 / p.tracking_loss_duration_s) \
-                if p.tracking_loss_duration_s > 0 else now_s
+        if t_cap >= self._next_loss_s:
+            self._lost_until_s = t_cap + rng.expovariate(1.0 / p.tracking_loss_duration_s) \
+                if p.tracking_loss_duration_s > 0 else t_cap
             self._next_loss_s = self._draw_next_loss(self._lost_until_s)
-        tracked = now_s >= self._lost_until_s
+        tracked = t_cap >= self._lost_until_s
         sp, sa = p.position_noise_m, p.attitude_noise_rad
         g = rng.gauss
         px, py, pz = (float(position_ned[0]) + g(0.0, sp), float(position_ned[1]) + g(0.0, sp),
@@ -115,7 +117,7 @@ class MocapEmulator:
         if lost_on_way:
             self.frames_dropped += 1
             return
-        self._queue.append(MocapFrame(self.frame_number, now_s, now_s + latency, pose[0], pose[1],
+        self._queue.append(MocapFrame(self.frame_number, t_cap, t_cap + latency, pose[0], pose[1],
                                       tracked, err))
 
     def pop_ready(self, now_s: float) -> list[MocapFrame]:

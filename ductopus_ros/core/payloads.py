@@ -207,12 +207,20 @@ class Payloads:
         margin = float(A.hold_margin_n(mass_kg, duties, self.vehicle.magnet, self.vehicle.slots,
                                        specific_force_down_m_s2))
         if margin <= 0.0:
-            cap = A.hold_capacity_kg(len(slots_t), self.vehicle.magnet, self.vehicle.slots,
-                                     duty=min(duties), gravity_m_s2=max(specific_force_down_m_s2, 1e-6))
-            what = "a single magnet" if len(slots_t) == 1 else "the two magnets"
+            n, duty = len(slots_t), min(duties)
+            g = self.vehicle.body.gravity_m_s2
+            cap = A.hold_capacity_kg(n, self.vehicle.magnet, self.vehicle.slots, duty=duty,
+                                     gravity_m_s2=g)
+            what = "a single magnet" if n == 1 else "the two magnets"
+            now = ""
+            s = specific_force_down_m_s2
+            if abs(s - g) > 0.01 * g:
+                cap_now = A.hold_capacity_kg(n, self.vehicle.magnet, self.vehicle.slots,
+                                             duty=duty, gravity_m_s2=max(s, 1e-6))
+                now = f" ({cap_now * 1e3:.0f} g at the present {s:.2f} m/s^2 apparent gravity)"
             return AttachResult(False, f"hold margin {margin:+.2f} N: {grams:.0f} g exceeds the "
-                                f"{cap * 1e3:.0f} g {what} holds at duty {min(duties):.2f}; the load "
-                                f"falls", margin)
+                                f"{cap * 1e3:.0f} g {what} holds at duty {duty:.2f}{now}; the "
+                                f"load falls", margin)
         load = Load(self._next_id, float(mass_kg), slots_t,
                     A.load_position_frd(slots_t, self.vehicle.slots), now_s)
         self._next_id += 1

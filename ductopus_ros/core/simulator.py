@@ -41,9 +41,6 @@ class ActuatorParams:
 
     lag_enabled: bool = spec(True, "", "apply rotor.time_constant_s and the vane servo rate limit "
                              "+ lag (false: actuators follow commands instantly)")
-    command_timeout_s: float = spec(0.0, "s", "core-level command watchdog: stop the rotors when "
-                                    "no demand arrives for this long (0: off; the node has its own)",
-                                    lo=0.0, hi=10.0)
 
 
 @dataclass(frozen=True)
@@ -88,6 +85,73 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class ClockParams:
+    publish: bool = spec(False, "", "publish /clock with the simulated time and stamp every "
+                         "message with it (run the other nodes with use_sim_time:=true)")
+
+
+@dataclass(frozen=True)
+class BoardParams:
+    """Which flight-board interface the sim presents."""
+
+    mode: str = spec("ros", "", "ros: consume actuators/command + slots/magnets and publish "
+                     "board/status; mavlink: act as the flight board over MAVLink "
+                     "(core/board_standin.py) for mavlink_bridge", choices=("ros", "mavlink"))
+    connection: str = spec("udpin:127.0.0.1:14560", "", "pymavlink connection string of the "
+                           "board side (mavlink mode)")
+    system_id: int = spec(1, "", "MAVLink system id of the board (mavlink mode)", lo=1, hi=255)
+    watchdog_timeout_s: float = spec(0.2, "s", "armed and no actuator command for this long "
+                                     "(simulated time) -> rotors stop; magnets stay as they are",
+                                     lo=0.001, hi=10.0)
+    status_rate_hz: float = spec(10.0, "Hz", "board/status rate (ros mode)", lo=0.1, hi=200.0)
+    signing_key_hex: str = spec("", "", "64 hex digits: MAVLink 2 signing key (mavlink mode; "
+                                "empty: unsigned)")
+
+
+@dataclass(frozen=True)
+class NatNetParams:
+    """Stream the emulated mocap as OptiTrack Motive does (core/natnet_server.py)."""
+
+    enabled: bool = spec(False, "", "serve NatNet on UDP (loopback by default)")
+    bind_address: str = spec("127.0.0.1", "", "local address of the command and data sockets")
+    command_port: int = spec(1510, "", "command port (Motive: 1510; 0: any free port, logged)",
+                             lo=0, hi=65535)
+    data_port: int = spec(1511, "", "data port (Motive: 1511; 0: any free port, logged)",
+                          lo=0, hi=65535)
+    multicast_address: str = spec("", "", "multicast group for frames (e.g. 239.255.42.99); "
+                                  "empty: unicast to connected clients")
+    version: tuple[int, ...] = spec((4, 1, 0, 0), "", "NatNet bitstream version streamed "
+                                    "[major, minor, build, revision]: 3.0, 3.1, 4.0 or 4.1",
+                                    lo=0, hi=255, length=4)
+    rigid_body_name: str = spec("ductopus", "", "rigid body name in the model definitions")
+    rigid_body_id: int = spec(1, "", "streaming id of the rigid body", lo=0, hi=65535)
+    up_axis: str = spec("y", "", "Motive up axis: y (default) or z", choices=("y", "z"))
+
+
+@dataclass(frozen=True)
+class SimNodeParams:
+    """Parameters of the ``sim`` node besides :class:`SimConfig` and the vehicle."""
+
+    publish_state: bool = spec(False, "", "also publish the true state on `state` "
+                               "(source SOURCE_SIM_TRUTH) so control nodes run without mocap_ingest")
+    truth_rate_hz: float = spec(200.0, "Hz", "rate of sim/true_state (and `state`)",
+                                lo=1.0, hi=1000.0)
+    lockstep: bool = spec(False, "", "advance one lockstep_period_s only when the actuator command "
+                          "for the previous step has arrived (deterministic closed loop)")
+    lockstep_period_s: float = spec(0.005, "s", "simulated time per lockstep step (a control "
+                                    "period)", lo=0.0005, hi=0.1)
+    lockstep_timeout_s: float = spec(0.5, "s", "wall time to wait for the command before "
+                                     "stepping anyway (counted)", lo=0.001, hi=60.0)
+    real_time_factor: float = spec(1.0, "1", "simulated seconds per wall second (not lockstep)",
+                                   lo=0.01, hi=100.0)
+    pacing_period_s: float = spec(0.002, "s", "wall period of the real-time pacing timer",
+                                  lo=0.0005, hi=0.1)
+    clock: ClockParams = field(default_factory=ClockParams)
+    board: BoardParams = field(default_factory=BoardParams)
+    natnet: NatNetParams = field(default_factory=NatNetParams)
+
+
+@dataclass(frozen=True)
 class ActuatorDemand:
     """What the flight board drives: rotor speeds (rad/s), vane angles (vane units), armed."""
 
@@ -126,10 +190,16 @@ class TrueState:
 class Simulator:
     """Vehicle + loads + magnets + mocap + battery, advanced in fixed physics steps."""
 
-    def __init__(self, vehicle: VehicleParams = VehicleParams(), config: SimConfig = SimConfig()
-                 ) -> None:
+    def __init__(self, vehicle: VehicleParams = VehicleParams(), config: SimConfig = SimConfig(),
+                 *, command_timeout_s: float = 0.0) -> None:
+        """``command_timeout_s`` > 0: the board's watchdog — armed and no demand for that long
+        (simulated time) stops the rotors (vanes and magnets stay as they are). It runs from the
+        first demand on, so an ``initial.hovering`` start holds its hover speeds until then."""
         self.vehicle = vehicle
         self.config = config
+        if not (command_timeout_s >= 0.0 and math.isfinite(command_timeout_s)):
+            raise ValueError(f"command_timeout_s = {command_timeout_s}: expected a time >= 0 s")
+        self.command_timeout_s = float(command_timeout_s)
         self.dt_s = 1.0 / config.physics.rate_hz
         r, v = vehicle.rotor, vehicle.vane
         # The effectiveness model, read once from actuator_model (the allocator's model) into
@@ -177,7 +247,8 @@ class Simulator:
         self.vane = [0.0, 0.0, 0.0, 0.0]
         self._vane_rl = [0.0, 0.0, 0.0, 0.0]
         self.armed = False
-        self._last_demand_s = 0.0
+        # the watchdog runs from the first demand on: a hovering start holds until then
+        self._last_demand_s: float | None = None
         if init.hovering and not self.body.grounded:
             w2 = AM.rotor_speed_sq_for(mp.mass_kg * self.vehicle.body.gravity_m_s2, 0.0,
                                        self.vehicle.rotor)
@@ -192,6 +263,7 @@ class Simulator:
         self.battery_current_a = 0.0
         self.watchdog_trips = 0
         self.rejected_demands = 0
+        self.demands = 0
         self.mocap.reset(0.0)
         return self.true_state()
 
@@ -216,6 +288,7 @@ class Simulator:
         self._cmd_d = [min(max(x, -dmax), dmax) for x in d]
         self.demand = demand  # type: ignore[assignment]
         self._last_demand_s = self.time()
+        self.demands += 1
         return True
 
     def step(self, action: ActuatorDemand | object | None = None,
@@ -234,12 +307,13 @@ class Simulator:
         mocap = self.mocap
         pay = self.payloads
         dt = self.dt_s
-        timeout = self.config.actuators.command_timeout_s
+        timeout = self.command_timeout_s
         magnets = pay.magnets
         step = body.step
         zero3 = (0.0, 0.0, 0.0)
         for _ in range(n_steps):
-            if timeout > 0.0 and self.armed and self._k * dt - self._last_demand_s > timeout:
+            if timeout > 0.0 and self.armed and self._last_demand_s is not None and \
+                    self._k * dt - self._last_demand_s > timeout:
                 self.armed = False
                 self._cmd_w = [0.0, 0.0]
                 self.watchdog_trips += 1

@@ -1,0 +1,499 @@
+"""sim: the physics stand-in for the vehicle, its payloads, the OptiTrack system and the flight board.
+
+Thin wiring around :class:`ductopus_ros.core.simulator.Simulator` (all physics lives in core/).
+The same attitude_controller / actuator_allocator / slot_manager run against it unchanged:
+
+* mocap: emulated frames (rate, latency, noise, dropouts, tracking loss) go out on `mocap/pose`
+  (ENU PoseStamped, frame `world`, sensor QoS, stamped with the capture time, nothing while
+  tracking is lost — as a ROS mocap driver behaves) and, with ``natnet.enabled``, as NatNet
+  frames from an emulated Motive (core/natnet_server.py) on loopback;
+* board: ``board.mode: ros`` consumes `actuators/command` and `slots/magnets`, publishes
+  `board/status` (with the magnet duties it applies, so a restarted slot manager can adopt
+  them) and stops the rotors when commands stop for ``board.watchdog_timeout_s`` (magnets
+  untouched); ``board.mode: mavlink`` is the flight board over MAVLink (core/board_standin.py);
+* truth: `sim/true_state` (and `state` with ``publish_state``), `sim/loads` (latched);
+* time: real-time pacing with ``real_time_factor``, or ``lockstep`` (advance one control period
+  when the command for the previous one arrived); `/clock` with ``clock.publish``;
+* services: `sim/attach_load` (a person hands a load to one or two slots), `sim/reset`.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_srvs.srv import Trigger
+
+from ductopus_interfaces.msg import (ActuatorCommand, AttitudeState, BoardStatus, MagnetCommand,
+                                     SlotArray, SlotState)
+from ductopus_interfaces.srv import AttachLoad
+
+from .. import names
+from ..core import attachment as A
+from ..core import frames as F
+from ..core import params as P
+from ..core.mocap_emulator import MocapFrame
+from ..core.payloads import MAGNETISED_DUTY
+from ..core.simulator import ActuatorDemand, SimConfig, SimNodeParams, Simulator
+from ..node_util import declare_dataclass, declare_vehicle, diagnostic_status, publish_diagnostics
+from ..node_util import read_dataclass, run
+
+_OK, _WARN = 0, 1
+#: Node parameters applied at once; every other node parameter needs a restart.
+_LIVE_KEYS = ("real_time_factor", "publish_state", "truth_rate_hz", "lockstep_timeout_s",
+              "board.status_rate_hz")
+
+
+def _to_time(msg: TimeMsg, t: float) -> TimeMsg:
+    sec = math.floor(t)
+    msg.sec = int(sec)
+    msg.nanosec = min(999_999_999, int(round((t - sec) * 1e9)))
+    return msg
+
+
+def _from_time(msg: TimeMsg) -> float:
+    return msg.sec + msg.nanosec * 1e-9
+
+
+class SimNode(Node):
+    def __init__(self) -> None:
+        super().__init__("sim")
+        self.vehicle = declare_vehicle(self)
+        self.cfg: SimConfig = declare_dataclass(self, SimConfig)
+        self.p: SimNodeParams = declare_dataclass(self, SimNodeParams)
+        self.add_on_set_parameters_callback(self._on_params)
+        p = self.p
+        self.sim = self._make_sim()
+        # Stamps: simulated time on /clock, else wall time at start + simulated time.
+        self._origin_s = 0.0 if p.clock.publish else time.time()
+        self._truth_period = 1.0 / p.truth_rate_hz
+        self._next_truth = 0.0
+        self._next_status = 0.0
+        self._truth_count = 0
+        self._state_stamp_awaited: float | None = None
+        # counters for diagnostics
+        self.commands_received = 0
+        self.commands_rejected = 0
+        self.magnet_commands = 0
+        self.lockstep_steps = 0
+        self.lockstep_timeouts = 0
+        self.poses_published = 0
+        self.natnet_frames = 0
+        self._diag_prev = (time.monotonic(), 0.0)
+        self._last_event = "start"
+
+        self.pose_pub = self.create_publisher(PoseStamped, names.MOCAP_POSE, names.QOS_SENSOR)
+        self.truth_pub = self.create_publisher(AttitudeState, names.SIM_TRUE_STATE, names.QOS_STREAM)
+        self.state_pub = self.create_publisher(AttitudeState, names.STATE, names.QOS_STREAM)
+        self.loads_pub = self.create_publisher(SlotArray, names.SIM_LOADS, names.QOS_LATCHED)
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
+        self.clock_pub = self.create_publisher(Clock, names.CLOCK, 10) if p.clock.publish else None
+        self.status_pub = None
+        self.board = None
+        if p.board.mode == "ros":
+            self.status_pub = self.create_publisher(BoardStatus, names.BOARD_STATUS,
+                                                    names.QOS_STREAM)
+            self.create_subscription(ActuatorCommand, names.ACTUATORS, self._on_actuators,
+                                     names.QOS_STREAM)
+            self.create_subscription(MagnetCommand, names.MAGNETS, self._on_magnets,
+                                     names.TOPIC_QOS[names.MAGNETS])
+        else:
+            self.board = self._make_board()
+        self.natnet = self._make_natnet() if p.natnet.enabled else None
+
+        self.create_service(AttachLoad, names.SIM_ATTACH_LOAD, self._on_attach)
+        self.create_service(Trigger, names.SIM_RESET, self._on_reset)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+        self._wall_start = time.monotonic()
+        self._sim_start = self.sim.time()
+        self._awaiting_since: float | None = None
+        self._awaited_stamp: float | None = None
+        if p.lockstep:
+            # event-driven: each arriving command steps; this timer only handles the timeout
+            self.create_timer(min(0.05, p.lockstep_timeout_s / 4), self._lockstep_watch)
+            self._lockstep_step()
+        else:
+            self.create_timer(p.pacing_period_s, self._pace)
+        self._publish_loads("start")
+        self.get_logger().info(
+            f"sim up: physics {self.cfg.physics.rate_hz:.0f} Hz, mocap {self.cfg.mocap.rate_hz:.0f} Hz, "
+            f"board {p.board.mode}, {'lockstep' if p.lockstep else f'real-time x{p.real_time_factor:g}'}"
+            f"{', /clock' if p.clock.publish else ''}{', truth on state' if p.publish_state else ''}"
+            f", start {'hovering' if self.cfg.initial.hovering else 'at rest'} at "
+            f"{self.sim.true_state().altitude_m:.2f} m")
+
+    # --- construction ------------------------------------------------------------------------
+    def _make_sim(self) -> Simulator:
+        timeout = self.p.board.watchdog_timeout_s if self.p.board.mode == "ros" else 0.0
+        return Simulator(self.vehicle, self.cfg, command_timeout_s=timeout)
+
+    def _make_board(self) -> Any:
+        from ..core.board_standin import BoardStandin
+
+        b = self.p.board
+        key = None
+        if b.signing_key_hex:
+            try:
+                key = bytes.fromhex(b.signing_key_hex)
+            except ValueError as exc:
+                raise P.ParameterError(f"board.signing_key_hex: not hex digits ({exc})") from exc
+        board = BoardStandin(b.connection, system_id=b.system_id,
+                             watchdog_timeout_s=b.watchdog_timeout_s, signing_key=key)
+        self.get_logger().info(f"flight board stand-in on {b.connection}")
+        return board
+
+    def _make_natnet(self) -> Any:
+        from ..core.natnet_server import MotiveServer
+
+        n = self.p.natnet
+        if tuple(n.version[:2]) not in ((3, 0), (3, 1), (4, 0), (4, 1)):
+            raise P.ParameterError(f"natnet.version = {list(n.version)}: expected 3.0, 3.1, 4.0 "
+                                   "or 4.1 as [major, minor, 0, 0]")
+        try:
+            server = MotiveServer(bind_address=n.bind_address, command_port=n.command_port,
+                                  data_port=n.data_port,
+                                  multicast_address=n.multicast_address or None,
+                                  natnet_version=tuple(n.version),
+                                  rigid_body_name=n.rigid_body_name,
+                                  rigid_body_id=n.rigid_body_id,
+                                  frame_rate_hz=self.cfg.mocap.rate_hz)
+        except OSError as exc:
+            raise P.ParameterError(
+                f"natnet: cannot bind {n.bind_address} ports {n.command_port}/{n.data_port}: "
+                f"{exc.strerror} (is Motive or another sim running? use port 0 for a free one)"
+            ) from exc
+        self.get_logger().info(
+            f"NatNet {n.version[0]}.{n.version[1]} server (Motive emulation) on {n.bind_address} command port "
+            f"{server.command_port} data port {server.data_port}"
+            f"{' multicast ' + n.multicast_address if n.multicast_address else ' unicast'}")
+        return server
+
+    # --- parameters --------------------------------------------------------------------------
+    def _on_params(self, changes: list) -> SetParametersResult:
+        node_keys = set(P.to_flat(SimNodeParams()))
+        sim_keys = set(P.to_flat(SimConfig()))
+        mine = {c.name: c.value for c in changes if c.name in node_keys}
+        sims = {c.name: c.value for c in changes if c.name in sim_keys}
+        try:
+            for k in mine:
+                if k not in _LIVE_KEYS:
+                    raise P.ParameterError(f"{k} is read at start-up: restart the sim node to change "
+                                           "it")
+            new_p = read_dataclass(self, SimNodeParams, overrides=mine) if mine else self.p
+            new_cfg = read_dataclass(self, SimConfig, overrides=sims) if sims else self.cfg
+        except P.ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        if mine:
+            self.p = new_p
+            self._truth_period = 1.0 / new_p.truth_rate_hz
+            # keep the pacing continuous across a real-time-factor change
+            self._wall_start = time.monotonic()
+            self._sim_start = self.sim.time()
+        if sims:
+            self.cfg = new_cfg      # applied on the next sim/reset
+        return SetParametersResult(successful=True)
+
+    # --- inputs ------------------------------------------------------------------------------
+    def _on_actuators(self, msg: ActuatorCommand) -> None:
+        self.commands_received += 1
+        demand = ActuatorDemand(tuple(msg.rotor_speed), tuple(msg.vane_angle), bool(msg.armed))
+        if not self.sim.set_demand(demand):
+            self.commands_rejected += 1
+            self.get_logger().warning(
+                f"dropped actuator command {self.commands_received}: non-finite or mis-shaped "
+                f"(rotor {list(msg.rotor_speed)}, vanes {list(msg.vane_angle)})",
+                throttle_duration_sec=2.0)
+        if self.p.lockstep and self._awaiting_since is not None:
+            awaited = self._awaited_stamp
+            src = _from_time(msg.source_stamp)
+            if awaited is None or src == 0.0 or src + 1e-9 >= awaited:
+                self._lockstep_step()
+
+    def _on_magnets(self, msg: MagnetCommand) -> None:
+        self.magnet_commands += 1
+        bad = self.sim.set_magnets(list(msg.duty))
+        if bad:
+            self.get_logger().warning(f"magnet command {msg.sequence}: {bad} non-finite duties "
+                                      "ignored (those slots keep their duty)")
+        self._after_advance()
+        self._publish_loads(f"magnets {[round(float(d), 2) for d in msg.duty]}")
+
+    def _poll_board(self) -> None:
+        if self.board is None:
+            return
+        inputs = self.board.poll(self.sim.time())
+        if inputs.rotor_speed_rad_s is not None and inputs.vane_angle is not None:
+            self.sim.set_demand(ActuatorDemand(tuple(inputs.rotor_speed_rad_s),
+                                               tuple(inputs.vane_angle), inputs.armed))
+        elif not inputs.armed and self.sim.armed:
+            self.sim.set_demand(ActuatorDemand((0.0, 0.0), tuple(self.sim.vane), False))
+        duties = [float(d) for d in inputs.magnet_duty]
+        if duties != self.sim.payloads.magnets.commanded[:len(duties)]:
+            self.sim.set_magnets(duties + [0.0] * (8 - len(duties)))
+            self._publish_loads("magnets (board)")
+
+    # --- time --------------------------------------------------------------------------------
+    def _pace(self) -> None:
+        """Real-time pacing: advance to wall-elapsed x real_time_factor, in control-size chunks."""
+        target = self._sim_start + (time.monotonic() - self._wall_start) * self.p.real_time_factor
+        behind = target - self.sim.time()
+        if behind > 0.25 * max(1.0, self.p.real_time_factor):
+            # fell behind by more than 0.25 s of simulated time: drop the debt, don't spiral
+            self._wall_start = time.monotonic()
+            self._sim_start = self.sim.time()
+            target = self.sim.time() + self.sim.dt_s
+        dt = self.sim.dt_s
+        while self.sim.time() + 0.5 * dt < target:
+            self._poll_board()
+            if self.natnet is not None:
+                self.natnet.poll()
+            n = max(1, min(int((target - self.sim.time()) / dt + 0.5), int(0.005 / dt + 0.5)))
+            self.sim.advance(n)
+            self._after_advance()
+
+    def _lockstep_step(self) -> None:
+        self._poll_board()
+        if self.natnet is not None:
+            self.natnet.poll()
+        self.sim.advance(max(1, int(round(self.p.lockstep_period_s / self.sim.dt_s))))
+        self.lockstep_steps += 1
+        self._state_stamp_awaited = None
+        self._after_advance()
+        self._awaiting_since = time.monotonic()
+        self._awaited_stamp = self._state_stamp_awaited
+
+    def _lockstep_watch(self) -> None:
+        if self.natnet is not None:
+            self.natnet.poll()
+        if self.board is not None:
+            # mavlink mode: commands arrive on the link, not as ROS messages
+            before = self.sim.demands
+            self._poll_board()
+            if self.sim.demands != before:
+                self._lockstep_step()
+                return
+        since = self._awaiting_since
+        if since is not None and time.monotonic() - since > self.p.lockstep_timeout_s:
+            self.lockstep_timeouts += 1
+            self._lockstep_step()
+
+    # --- outputs -----------------------------------------------------------------------------
+    def _stamp(self, t_sim: float) -> float:
+        return self._origin_s + t_sim
+
+    def _after_advance(self) -> None:
+        sim = self.sim
+        now = sim.time()
+        if self.clock_pub is not None:
+            c = Clock()
+            _to_time(c.clock, now)
+            self.clock_pub.publish(c)
+        for frame in sim.pop_mocap():
+            self._publish_frame(frame)
+        if now + 1e-9 >= self._next_truth:
+            self._next_truth = max(self._next_truth + self._truth_period, now - self._truth_period)
+            self._publish_truth()
+        if self.status_pub is not None and now + 1e-9 >= self._next_status:
+            self._next_status = now + 1.0 / self.p.board.status_rate_hz
+            self._publish_status()
+        if self.board is not None:
+            st = sim.true_state()
+            self.board.send_telemetry(now, roll=st.roll, pitch=st.pitch, yaw=st.yaw,
+                                      rates_frd=tuple(st.body_rate_frd),
+                                      battery_voltage=sim.battery_voltage_v,
+                                      battery_current=sim.battery_current_a,
+                                      magnet_duty=sim.payloads.magnets.effective,
+                                      armed=sim.armed, battery_remaining=sim.battery_remaining)
+        events = sim.pop_events()
+        for ev in events:
+            self.get_logger().warning(
+                f"load {ev.load.mass_kg * 1e3:.0f} g on slot {'+'.join(map(str, ev.load.slots))} "
+                f"fell at t = {ev.time_s:.3f} s: {ev.reason}")
+        if events:
+            ev = events[-1]
+            self._publish_loads(f"{ev.load.mass_kg * 1e3:.0f} g load fell from slot "
+                                f"{'+'.join(map(str, ev.load.slots))}: {ev.reason}")
+
+    def _publish_frame(self, frame: MocapFrame) -> None:
+        stamp = self._stamp(frame.capture_time_s)
+        if frame.tracking_valid:
+            p_enu, q_enu = F.ned_frd_to_enu_flu(frame.position_ned, frame.q_ned_frd)
+            msg = PoseStamped()
+            msg.header.frame_id = "world"
+            _to_time(msg.header.stamp, stamp)
+            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in p_enu)
+            o = msg.pose.orientation
+            o.w, o.x, o.y, o.z = (float(v) for v in q_enu)
+            self.pose_pub.publish(msg)
+            self.poses_published += 1
+            if not self.p.publish_state:
+                self._state_stamp_awaited = max(self._state_stamp_awaited or 0.0, stamp)
+        if self.natnet is not None:
+            n = self.p.natnet
+            conv = F.ned_to_motive_yup if n.up_axis == "y" else F.ned_to_motive_zup
+            pos, q = conv(frame.position_ned, frame.q_ned_frd)
+            # Motive's pipeline delay, expressed on the server's (wall) clock
+            delay_wall = (frame.arrival_time_s - frame.capture_time_s) / max(
+                self.p.real_time_factor, 1e-6)
+            mid = self.natnet.ticks_at(time.monotonic() - delay_wall)
+            self.natnet.send_frame(frame.frame_number, frame.capture_time_s, tuple(pos),
+                                   (float(q[1]), float(q[2]), float(q[3]), float(q[0])),
+                                   frame.tracking_valid, mean_error_m=frame.mean_error_m,
+                                   mid_exposure_ticks=mid)
+            self.natnet_frames += 1
+
+    def _publish_truth(self) -> None:
+        st = self.sim.true_state()
+        self._truth_count += 1
+        msg = AttitudeState()
+        msg.header.frame_id = "ned"
+        stamp = self._stamp(st.time_s)
+        _to_time(msg.header.stamp, stamp)
+        o = msg.orientation
+        o.w, o.x, o.y, o.z = (float(v) for v in st.q_ned_frd)
+        msg.roll, msg.pitch, msg.yaw = st.roll, st.pitch, st.yaw
+        w = msg.angular_velocity
+        w.x, w.y, w.z = (float(v) for v in st.body_rate_frd)
+        msg.position.x, msg.position.y, msg.position.z = (float(v) for v in st.position_ned)
+        msg.velocity.x, msg.velocity.y, msg.velocity.z = (float(v) for v in st.velocity_ned)
+        msg.tracking_valid = True
+        msg.stale = False
+        msg.age = 0.0
+        msg.frame_number = self._truth_count
+        msg.source = AttitudeState.SOURCE_SIM_TRUTH
+        self.truth_pub.publish(msg)
+        if self.p.publish_state:
+            self.state_pub.publish(msg)
+            self._state_stamp_awaited = max(self._state_stamp_awaited or 0.0, stamp)
+
+    def _publish_status(self) -> None:
+        sim = self.sim
+        msg = BoardStatus()
+        _to_time(msg.header.stamp, self._stamp(sim.time()))
+        msg.link_up = True
+        msg.armed = bool(sim.armed)
+        msg.battery_voltage = float(sim.battery_voltage_v)
+        msg.battery_current = float(sim.battery_current_a)
+        msg.battery_remaining = float(sim.battery_remaining)
+        msg.rtt = math.nan
+        msg.heartbeat_age = 0.0
+        msg.received = self.commands_received + self.magnet_commands
+        msg.bad_frames = self.commands_rejected
+        msg.signing = False
+        msg.board_system_id = self.p.board.system_id
+        msg.magnet_duty_reported = [float(d) for d in sim.payloads.magnets.commanded[:8]]
+        self.status_pub.publish(msg)
+
+    def _publish_loads(self, event: str) -> None:
+        sim = self.sim
+        v = self.vehicle
+        mags = sim.payloads.magnets
+        msg = SlotArray()
+        _to_time(msg.header.stamp, self._stamp(sim.time()))
+        torque = [0.0, 0.0, 0.0]
+        for k in range(1, v.slots.count + 1):
+            s = SlotState()
+            s.slot = k
+            duty = mags.effective[k - 1]
+            s.duty = float(duty)
+            s.magnet = SlotState.MAGNET_HOLD if duty >= MAGNETISED_DUTY else SlotState.MAGNET_OFF
+            load = sim.payloads.load_on(k)
+            s.declared_mass = float(load.mass_kg) if load else math.nan
+            s.estimated_mass = math.nan
+            s.load = SlotState.LOAD_ATTACHED if load else SlotState.LOAD_NONE
+            s.paired_slot = next((o for o in load.slots if o != k), 0) if load else 0
+            n = len(load.slots) if load else 1
+            s.capacity = float(A.hold_capacity_kg(n, v.magnet, v.slots, duty=duty,
+                                                  gravity_m_s2=v.body.gravity_m_s2)) if duty > 0 else 0.0
+            s.azimuth = A.slot_azimuth_rad(k, v.slots)
+            msg.slots.append(s)
+        for load in sim.loads:
+            t = A.load_torque_frd(load.mass_kg, load.slots, v.slots, v.body.gravity_m_s2)
+            torque = [a + float(b) for a, b in zip(torque, t)]
+        msg.total_load = float(sim.payloads.total_load_kg)
+        msg.load_torque.x, msg.load_torque.y, msg.load_torque.z = torque
+        msg.vane_authority_used = max(abs(torque[0]), abs(torque[1])) / v.vane.max_torque_n_m
+        msg.suggested_slot = 0
+        msg.estimated_disturbance_mass = math.nan
+        msg.last_event = event
+        self._last_event = event
+        self.loads_pub.publish(msg)
+
+    def _publish_diagnostics(self) -> None:
+        sim = self.sim
+        wall, t_sim = time.monotonic(), sim.time()
+        w0, s0 = self._diag_prev
+        self._diag_prev = (wall, t_sim)
+        rtf = (t_sim - s0) / (wall - w0) if wall > w0 else math.nan
+        st = sim.true_state()
+        m = sim.mocap
+        values = {
+            "sim_time_s": f"{t_sim:.3f}", "real_time_factor": f"{rtf:.2f}",
+            "mode": "lockstep" if self.p.lockstep else "real-time",
+            "altitude_m": f"{st.altitude_m:.3f}", "grounded": st.grounded, "armed": sim.armed,
+            "loads": len(sim.loads), "total_load_kg": f"{sim.payloads.total_load_kg:.3f}",
+            "commands_received": self.commands_received, "commands_rejected": self.commands_rejected,
+            "watchdog_trips": sim.watchdog_trips, "lockstep_steps": self.lockstep_steps,
+            "lockstep_timeouts": self.lockstep_timeouts, "mocap_frames": m.frames_captured,
+            "mocap_dropped": m.frames_dropped, "mocap_untracked": m.frames_untracked,
+            "poses_published": self.poses_published, "natnet_frames": self.natnet_frames,
+            "battery_v": f"{sim.battery_voltage_v:.2f}", "last_event": self._last_event,
+        }
+        level, text = _OK, "running"
+        if sim.watchdog_trips:
+            level, text = _WARN, f"actuator watchdog tripped {sim.watchdog_trips} times"
+        publish_diagnostics(self, self.diag_pub, [diagnostic_status(self, level, text, values)])
+
+    # --- services ----------------------------------------------------------------------------
+    def _on_attach(self, req: AttachLoad.Request, res: AttachLoad.Response) -> AttachLoad.Response:
+        slots = [int(k) for k in req.slots]
+        r = self.sim.attach_load(slots, float(req.mass))
+        res.success = bool(r.success)
+        res.message = r.message
+        res.hold_margin = float(r.hold_margin_n)
+        text = f"attach {float(req.mass) * 1e3:.0f} g to slot(s) {slots}: {r.message}"
+        if r.success:
+            self.get_logger().info(text)
+        else:
+            self.get_logger().warning(text)
+        self._publish_loads(r.message)
+        return res
+
+    def _on_reset(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        self.sim = self._make_sim()
+        self._next_truth = 0.0
+        self._next_status = 0.0
+        self._wall_start = time.monotonic()
+        self._sim_start = 0.0
+        self._publish_loads("reset")
+        res.success = True
+        st = self.sim.true_state()
+        res.message = (f"reset to t = 0, {'hovering' if self.cfg.initial.hovering else 'at rest'} "
+                       f"at {st.altitude_m:.2f} m, no loads, magnets off")
+        self.get_logger().info(res.message)
+        if self.p.lockstep:
+            self._lockstep_step()
+        return res
+
+    def close(self) -> None:
+        for part in (self.natnet, self.board):
+            if part is not None:
+                try:
+                    part.close()
+                except OSError:
+                    pass
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(SimNode, args=args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,209 @@
+"""The installed `sim` executable over DDS (and NatNet over UDP loopback), alone and closed loop
+with the real attitude_controller and actuator_allocator."""
+from __future__ import annotations
+
+import math
+import re
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped
+from rosgraph_msgs.msg import Clock
+from std_srvs.srv import SetBool, Trigger
+
+from ductopus_interfaces.msg import (ActuatorCommand, AttitudeSetpoint, AttitudeState,
+                                     BoardStatus, MagnetCommand, SlotArray, SlotState)
+from ductopus_interfaces.srv import AttachLoad
+from ductopus_ros import names
+from ductopus_ros.core import frames as F
+from ductopus_ros.core.natnet_client import NatNetClient, NatNetClientConfig
+from ductopus_ros.core.params import VehicleParams
+from harness import NodeProcess, wait_until
+
+V = VehicleParams()
+HOVERING = {"initial.altitude_m": 1.0, "initial.hovering": True}
+
+
+def start(procs, peer, exe: str, params: dict) -> NodeProcess:
+    node = NodeProcess(exe, params=params)
+    procs.append(node)
+    node.start().wait_discoverable(peer)
+    return node
+
+
+def magnets(peer, duty: list[float], seq: int = 1) -> None:
+    pub = peer.publisher(MagnetCommand, names.MAGNETS, names.TOPIC_QOS[names.MAGNETS])
+    wait_until(lambda: pub.get_subscription_count() > 0, 10, what="sim subscribed to slots/magnets")
+    msg = MagnetCommand()
+    msg.duty = [float(d) for d in duty]
+    msg.sequence = seq
+    pub.publish(msg)
+
+
+def attach(peer, slots: list[int], mass_kg: float) -> AttachLoad.Response:
+    req = AttachLoad.Request()
+    req.slots = slots
+    req.mass = mass_kg
+    return peer.call(AttachLoad, names.SIM_ATTACH_LOAD, req)
+
+
+def test_attach_refused_unless_magnetised_then_held_until_released(peer, procs):
+    sim = start(procs, peer, "sim", HOVERING)
+    loads = peer.collect(SlotArray, names.SIM_LOADS, names.QOS_LATCHED)
+    status = peer.collect(BoardStatus, names.BOARD_STATUS, names.QOS_STREAM)
+
+    r = attach(peer, [3], 0.025)
+    assert not r.success
+    assert r.message.startswith("slot 3 is not magnetised"), r.message
+    assert math.isnan(r.hold_margin)
+
+    magnets(peer, [0, 0, 1, 1, 0, 0, 0, 0])
+    loads.wait_for(lambda m: m.slots[2].magnet == SlotState.MAGNET_HOLD, what="slot 3 magnetised")
+    r = attach(peer, [3], 0.025)
+    assert r.success, r.message
+    assert r.hold_margin > 0.1
+    held = loads.wait_for(lambda m: m.slots[2].load == SlotState.LOAD_ATTACHED, what="load held")
+    assert held.total_load == pytest.approx(0.025)
+    # slot 3 is on the left: the load torque rolls left, 0.025 g * 0.175 m
+    assert held.load_torque.x == pytest.approx(-0.025 * V.body.gravity_m_s2 * 0.175, rel=1e-6)
+    s = status.wait_for(lambda m: m.magnet_duty_reported[2] == 1.0, what="duty reported")
+    assert s.link_up and s.armed        # hovering start: the board is armed
+
+    r = attach(peer, [4], 0.080)        # overload on a magnetised single slot
+    assert not r.success and "exceeds the 60 g a single magnet holds" in r.message
+    assert r.hold_margin < 0
+
+    magnets(peer, [0, 0, 0, 1, 0, 0, 0, 0], seq=2)   # release 3: the load falls as the field decays
+    fell = loads.wait_for(lambda m: m.total_load == 0.0 and "fell" in m.last_event,
+                          what="load fell after release")
+    assert "slot 3" in fell.last_event
+    sim.stop_clean()
+
+
+def test_watchdog_stops_rotors_without_commands_and_keeps_magnets(peer, procs):
+    start(procs, peer, "sim", {**HOVERING, "board.watchdog_timeout_s": 0.1})
+    truth = peer.collect(AttitudeState, names.SIM_TRUE_STATE, names.QOS_STREAM)
+    status = peer.collect(BoardStatus, names.BOARD_STATUS, names.QOS_STREAM)
+    magnets(peer, [1, 0, 0, 0, 0, 0, 0, 0])
+    status.wait_for(lambda m: m.magnet_duty_reported[0] == 1.0, what="magnet on")
+    cmd = peer.publisher(ActuatorCommand, names.ACTUATORS, names.QOS_STREAM)
+    wait_until(lambda: cmd.get_subscription_count() > 0, 10, what="sim subscribed to commands")
+    w = math.sqrt(V.hover_thrust_n / (V.rotor.c_tz[0] + V.rotor.c_tz[1]))
+    msg = ActuatorCommand()
+    msg.rotor_speed = [w, w]
+    msg.armed = True
+    # best effort: repeat until the sim counts it (received = magnet + actuator messages)
+    def delivered() -> bool:
+        cmd.publish(msg)
+        last = status.last()
+        return last is not None and last.received >= 2
+    wait_until(delivered, 10, 0.05, what="the actuator command to arrive")
+    # then silence: the board's watchdog disarms, the vehicle comes down
+    status.wait_for(lambda m: not m.armed, timeout=10, what="board disarmed by the watchdog")
+    down = truth.wait_for(lambda m: m.position.z > -0.1201, timeout=15, what="vehicle on the floor")
+    assert down.position.z == pytest.approx(-0.12, abs=1e-9)     # resting, not tunnelling
+    assert (down.roll, down.pitch) == (0.0, 0.0)
+    assert status.last().magnet_duty_reported[0] == 1.0      # magnets untouched
+    # a NaN command is dropped, never applied
+    msg.rotor_speed = [float("nan"), w]
+    cmd.publish(msg)
+    status.clear()
+    assert not status.wait_count(3)[-1].armed
+
+
+@pytest.mark.parametrize("version", [(3, 0, 0, 0), (4, 1, 0, 0)])
+def test_mocap_pose_and_natnet_frames_decode_to_the_simulated_pose(peer, procs, version):
+    sim = start(procs, peer, "sim", {**HOVERING, "initial.north_m": 0.5, "initial.east_m": -0.3,
+                                     "initial.yaw_rad": 0.4, "natnet.enabled": True,
+                                     "natnet.command_port": 0, "natnet.data_port": 0,
+                                     "natnet.version": list(version)})
+    poses = peer.collect(PoseStamped, names.MOCAP_POSE, names.QOS_SENSOR)
+    truth = peer.collect(AttitudeState, names.SIM_TRUE_STATE, names.QOS_STREAM)
+    sim.wait_log("command port")
+    port = int(re.search(r"command port (\d+)", sim.log()).group(1))
+
+    # ROS side: ENU PoseStamped in `world`, 120 Hz of capture stamps
+    got = poses.wait_count(30)
+    assert got[-1].header.frame_id == "world"
+    p = got[-1].pose.position
+    assert (p.x, p.y, p.z) == (pytest.approx(-0.3, abs=2e-3), pytest.approx(0.5, abs=2e-3),
+                               pytest.approx(1.0, abs=2e-3))
+    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in got])
+    assert np.median(np.diff(stamps)) == pytest.approx(1 / 120, abs=2e-4)
+    t = truth.wait_count(1)[-1]
+    assert t.source == AttitudeState.SOURCE_SIM_TRUTH and t.yaw == pytest.approx(0.4, abs=1e-9)
+
+    # NatNet side: connect as a Motive client would, decode frames, convert Y-up -> NED
+    client = NatNetClient(NatNetClientConfig(command_port=port, rigid_body_name="ductopus"))
+    frames = []
+    try:
+        deadline = time.monotonic() + 15
+        while len(frames) < 20 and time.monotonic() < deadline:
+            client.service()
+            frames += client.poll(0.05)
+        assert client.server_info is not None and client.version is not None
+        assert (client.version.major, client.version.minor) == version[:2]
+        assert client.body_id == 1           # found by name in the model definitions
+    finally:
+        client.close()
+    assert len(frames) >= 20
+    numbers = [f.frame.frame_number for f in frames]
+    assert numbers == sorted(numbers)
+    body = frames[-1].body
+    assert body.tracking_valid
+    qx, qy, qz, qw = body.orientation
+    pos, q = F.motive_yup_to_ned(body.position, (qw, qx, qy, qz))
+    assert np.allclose(pos, [0.5, -0.3, -1.0], atol=2e-3)
+    roll, pitch, yaw = F.euler_zyx_from_quat(q)
+    assert (roll, pitch, yaw) == (pytest.approx(0.0, abs=1e-3), pytest.approx(0.0, abs=1e-3),
+                                  pytest.approx(0.4, abs=1e-3))
+    sim.stop_clean()
+
+
+def test_closed_loop_hover_through_ros_in_lockstep_for_10s(peer, procs):
+    """sim (lockstep, truth on `state`, /clock) + attitude_controller + actuator_allocator on sim
+    time: take off to 1 m with altitude hold, then 10 s of simulated hover must stay within
+    +-5 cm of 1 m and 1 deg of level; then a 25 g load on an unmagnetised slot is refused."""
+    sim = start(procs, peer, "sim", {"lockstep": True, "publish_state": True,
+                                     "clock.publish": True})
+    sim_time = {"use_sim_time": True}
+    start(procs, peer, "attitude_controller", sim_time)
+    start(procs, peer, "actuator_allocator", sim_time)
+    truth = peer.collect(AttitudeState, names.SIM_TRUE_STATE, names.QOS_STREAM)
+    clock = peer.collect(Clock, names.CLOCK, 10)
+    clock.wait_count(5)
+
+    sp = AttitudeSetpoint()
+    sp.thrust_mode = AttitudeSetpoint.THRUST_ALTITUDE
+    sp.altitude = 1.0
+    sp.thrust = V.hover_thrust_n
+    pub = peer.publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
+    wait_until(lambda: pub.get_subscription_count() > 0, 10, what="controller subscribed")
+    pub.publish(sp)
+    req = SetBool.Request()
+    req.data = True
+    r = None
+    def armed() -> bool:
+        nonlocal r
+        r = peer.call(SetBool, names.ARM, req)
+        return r.success
+    wait_until(armed, 20, 0.1, what="control/arm accepted")
+
+    def sim_t(m) -> float:
+        return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+    t_armed = sim_t(truth.wait_count(1)[-1])
+    # take off and settle (4 s simulated), then 10 s of hover
+    truth.wait_for(lambda m: sim_t(m) > t_armed + 14.0, timeout=120, what="14 s of simulated flight")
+    hover = [m for m in list(truth.messages) if t_armed + 4.0 <= sim_t(m) <= t_armed + 14.0]
+    assert len(hover) > 1500                  # 200 Hz truth, few lost on loopback
+    alt = np.array([-m.position.z for m in hover])
+    tilt = np.degrees(np.array([max(abs(m.roll), abs(m.pitch)) for m in hover]))
+    assert np.all(np.abs(alt - 1.0) < 0.05), f"altitude {alt.min():.3f}..{alt.max():.3f} m"
+    assert tilt.max() < 1.0, f"tilt up to {tilt.max():.2f} deg"
+    assert sim_t(hover[-1]) - sim_t(hover[0]) == pytest.approx(10.0, abs=0.05)
+
+    r = attach(peer, [3], 0.025)
+    assert not r.success and "slot 3 is not magnetised" in r.message
+    for node in procs[::-1]:
+        node.stop_clean()
