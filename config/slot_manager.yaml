@@ -39,5 +39,6 @@
     drop_mass_tolerance: 0.5       # [1] relative mass match of a negative step to a held load (drop)
     mass_mismatch_fraction: 0.3    # [1] warn when estimated and declared mass differ by more
     baseline_time_constant_s: 5.0  # [s] slow tracking of sub-threshold drift
+    refine_time_s: 3.0             # [s] after an attach the mass estimate follows the settled torque this long
     max_sample_gap_s: 0.5          # [s] an ESO gap longer than this restarts the estimator
     release_confirm_window_s: 5.0  # [s] a step this soon after a release is the released load leaving

@@ -301,3 +301,137 @@ def test_bad_parameter_exits_with_a_clear_message(tmp_path):
     code = sm.proc.wait(20)
     assert code == 2
     assert "hold_duty = 0.9: expected <= pull_in_duty = 0.5" in sm.log()
+
+
+# ---- part 2: with the sim and the control nodes ---------------------------------------------------
+
+class Flight:
+    """sim (hovering at 1 m, truth on `state`, board stand-in) + attitude_controller +
+    actuator_allocator + slot_manager, armed, altitude hold at 1 m from a 50 Hz setpoint."""
+
+    ALTITUDE_M = 1.0
+
+    def __init__(self, peer, procs, tmp_path) -> None:
+        from ductopus_interfaces.msg import AttitudeSetpoint
+        from std_srvs.srv import SetBool
+
+        self.peer = peer
+        self.tmp_path = tmp_path
+        # Lockstep on simulated time (/clock): the loop stays closed however loaded the machine is.
+        sim_time = {"use_sim_time": True}
+        self.sim = NodeProcess("sim", params_files=[CONFIG / "sim.yaml"], log_dir=tmp_path, params={
+            "initial.hovering": True, "initial.altitude_m": self.ALTITUDE_M, "publish_state": True,
+            "lockstep": True, "clock.publish": True})
+        self.ctl = NodeProcess("attitude_controller", params_files=[CONFIG / "attitude_controller.yaml"],
+                               log_dir=tmp_path, params=sim_time)
+        self.alloc = NodeProcess("actuator_allocator", params_files=[CONFIG / "actuator_allocator.yaml"],
+                                 log_dir=tmp_path, params=sim_time)
+        self.sm = slot_manager(tmp_path, **sim_time)
+        self.eso = peer.collect(EsoState, names.ESO, names.QOS_STREAM)
+        self.loads = peer.collect(SlotArray, names.SIM_LOADS, names.QOS_LATCHED)
+        self.states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
+        for p in (self.sim, self.ctl, self.alloc, self.sm):
+            procs.append(p.start())
+        for p in (self.sim, self.ctl, self.alloc, self.sm):
+            p.wait_discoverable(peer, 30.0)
+        sp_pub = peer.publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
+
+        def setpoint() -> None:
+            sp = AttitudeSetpoint(thrust_mode=AttitudeSetpoint.THRUST_ALTITUDE,
+                                  altitude=self.ALTITUDE_M, thrust=1.59 * 9.81)
+            sp.header.stamp = peer.node.get_clock().now().to_msg()
+            sp_pub.publish(sp)
+
+        self.sp_timer = peer.node.create_timer(0.02, setpoint)
+        self.states.wait_for(lambda m: "adopted" in m.last_event, 15.0, "slot manager adopted")
+
+        def arm() -> bool:
+            r = peer.call(SetBool, names.ARM, SetBool.Request(data=True))
+            return r.success
+        wait_until(arm, 20.0, 0.2, "the controller to arm")
+        self.eso.wait_for(lambda m: m.mode == EsoState.MODE_ARMED, 5.0, "ARMED on control/eso")
+        self.wait_sim(2.0)  # the start-up transient of the altitude hold settles
+
+    def wait_sim(self, seconds: float, timeout: float = 60.0) -> None:
+        """Wait until ``seconds`` of simulated time passed (the lockstep sim may run slower)."""
+        start = self.sim_time()
+        wait_until(lambda: self.sim_time() >= start + seconds, timeout, 0.02,
+                   f"{seconds} s of simulated time")
+
+    def sim_time(self) -> float:
+        """The newest ESO stamp: the controller stamps with the state's (simulated) time."""
+        m = self.eso.last()
+        return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+
+    def attach(self, slots, mass: float):
+        from ductopus_interfaces.srv import AttachLoad
+
+        t0 = self.sim_time()
+        r = self.peer.call(AttachLoad, names.SIM_ATTACH_LOAD, AttachLoad.Request(slots=slots, mass=mass))
+        return r, t0
+
+    def check_log(self) -> None:
+        for p in (self.sim, self.ctl, self.alloc):
+            assert "Traceback" not in p.log(), p.log()[-3000:]
+
+
+def sim_slot_held(msg: SlotArray, k: int) -> bool:
+    return slot(msg, k).load == SlotState.LOAD_ATTACHED
+
+
+def test_flight_25g_on_slot_1_estimated_then_released_and_80g_refused(peer, procs, tmp_path):
+    f = Flight(peer, procs, tmp_path)
+    assert set_slot(peer, 1).success  # no mass declared: the ESO must tell
+    f.loads.wait_for(lambda m: slot(m, 1).duty > 0.5, 5.0, "sim sees slot 1 magnetised")
+    r, t0 = f.attach([1], 0.025)
+    assert r.success, r.message
+    f.loads.wait_for(lambda m: sim_slot_held(m, 1), 5.0, "sim holds the 25 g load")
+    st = f.states.wait_for(lambda m: slot(m, 1).load == SlotState.LOAD_ATTACHED, 30.0,
+                           "the slot manager to see the load")
+    t_seen = f.sim_time() - t0
+    est = slot(st, 1).estimated_mass
+    print(f"25 g on slot 1: estimated {est * 1e3:.1f} g after {t_seen:.2f} s of simulated time; "
+          f"event: {st.last_event}")
+    assert est == pytest.approx(0.025, rel=0.20)
+    assert t_seen < 10.0
+    assert not any(slot(st, k).load == SlotState.LOAD_ATTACHED for k in range(2, 9))
+    # 80 g on one slot: refused with the reason.
+    r80 = set_slot(peer, 3, mass=0.080)
+    assert not r80.success and "slot 3 holds at most 60.0 g" in r80.message
+    # Release: the sim's load falls.
+    rel = set_slot(peer, 1, action=SetSlot.Request.RELEASE)
+    assert rel.success, rel.message
+    f.loads.wait_for(lambda m: not sim_slot_held(m, 1) and slot(m, 1).duty == 0.0, 5.0,
+                     "the load to fall in the sim")
+    f.check_log()
+    f.sm.stop_clean()
+
+
+def test_flight_kill9_while_holding_loads_no_load_falls_and_state_matches_sim(peer, procs, tmp_path):
+    f = Flight(peer, procs, tmp_path)
+    assert set_slot(peer, 2, mass=0.035).success
+    assert set_slot(peer, 6, mass=0.030).success
+    f.loads.wait_for(lambda m: slot(m, 2).duty > 0.5 and slot(m, 6).duty > 0.5, 5.0, "magnets on")
+    for slots, mass in (([2], 0.035), ([6], 0.030)):
+        r, _ = f.attach(slots, mass)
+        assert r.success, r.message
+    f.loads.wait_for(lambda m: sim_slot_held(m, 2) and sim_slot_held(m, 6), 5.0, "sim holds both")
+    f.sm.kill9()
+    f.states.clear()
+    sm2 = slot_manager(tmp_path, adoption_timeout_s=8.0).start()
+    procs.append(sm2)
+    st = f.states.wait_for(lambda m: "adopted" in m.last_event, 15.0, "the restarted manager")
+    # The restarted manager publishes its own state; fly on for a second of simulated time.
+    f.wait_sim(1.0)
+    sim_now = f.loads.last()
+    assert sim_slot_held(sim_now, 2) and sim_slot_held(sim_now, 6), sim_now.last_event
+    assert "fell" not in sim_now.last_event
+    for k in range(1, 9):
+        assert magnet_on(st, k) == (slot(sim_now, k).duty > 0.5), k
+        if sim_slot_held(sim_now, k):
+            assert slot(st, k).declared_mass == pytest.approx(slot(sim_now, k).declared_mass)
+    assert st.total_load == pytest.approx(sim_now.total_load)
+    assert st.load_torque.x == pytest.approx(sim_now.load_torque.x, abs=1e-6)
+    assert st.load_torque.y == pytest.approx(sim_now.load_torque.y, abs=1e-6)
+    f.check_log()
+    sm2.stop_clean()

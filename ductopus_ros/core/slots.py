@@ -128,6 +128,8 @@ class SlotManagerParams:
                                          "by more than this fraction", lo=0.0, lo_open=True)
     baseline_time_constant_s: float = spec(5.0, "s", "slow tracking of sub-threshold drift of the "
                                            "disturbance torque", lo=0.0, lo_open=True)
+    refine_time_s: float = spec(3.0, "s", "after an attach, the mass estimate follows the settled "
+                                "torque this long (the ESO keeps converging)", lo=0.0, hi=60.0)
     max_sample_gap_s: float = spec(0.5, "s", "an ESO gap longer than this restarts the filter",
                                    lo=0.0, lo_open=True)
     release_confirm_window_s: float = spec(5.0, "s", "a torque step within this time after a "
@@ -306,6 +308,7 @@ class TorqueStepDetector:
         self.mass_baseline = math.nan
         self._t: float | None = None
         self._window: deque[tuple[float, np.ndarray]] = deque()
+        self.level: np.ndarray | None = None   # settled window mean, None while not settled
         self.rejected = 0
         self.samples = 0
 
@@ -315,6 +318,7 @@ class TorqueStepDetector:
         self.mass_filtered = math.nan
         self.mass_baseline = math.nan
         self._t = None
+        self.level = None
         self._window.clear()
 
     @property
@@ -351,6 +355,7 @@ class TorqueStepDetector:
         while self._window and s.t_s - self._window[0][0] > self.p.settle_time_s:
             self._window.popleft()
         level = self._settled(s)
+        self.level = level
         if level is None:
             return None
         if self.baseline is None:
@@ -361,9 +366,8 @@ class TorqueStepDetector:
         if float(np.hypot(*delta)) < self.threshold_n_m:
             b = min(dt / self.p.baseline_time_constant_s, 1.0)
             self.baseline = self.baseline + b * delta
-            if math.isfinite(self.mass_filtered):
-                self.mass_baseline = (self.mass_filtered if not math.isfinite(self.mass_baseline)
-                                      else self.mass_baseline + b * (self.mass_filtered - self.mass_baseline))
+            # The mass just before a transient (the altitude ESO converges on its own).
+            self.mass_baseline = self.mass_filtered
             return None
         dm = self.mass_filtered - self.mass_baseline
         self.baseline = level
@@ -416,6 +420,8 @@ class SlotManager:
         self.board_seen = False
         self.altitude_payload_kg = math.nan
         self._recent_releases: list[tuple[float, tuple[int, ...], float]] = []  # (t, slots, mass)
+        # The last attach: (group, torque level before it, ESO time of detection), for refining.
+        self._refine: tuple[tuple[int, ...], np.ndarray, float] | None = None
         self.revision = 0                 # bumps on every published change
 
     # ---- geometry and limits ----------------------------------------------------------------
@@ -901,13 +907,40 @@ class SlotManager:
             self.altitude_payload_kg = sample.estimated_mass_kg - self.vehicle.body.mass_kg
         elif not sample.armed:
             self.altitude_payload_kg = math.nan
+        before = self.detector.baseline
         step = self.detector.update(sample)
         if step is None:
+            return self._refine_estimate(sample.t_s)
+        changed = self.classify(step, now_s)
+        if self._refine is not None and self._refine[1] is None and before is not None:
+            self._refine = (self._refine[0], before.copy(), sample.t_s)
+        return changed
+
+    def _refine_estimate(self, t_s: float) -> bool:
+        """For ``refine_time_s`` after an attach, re-estimate the mass from each newer settled
+        level (the ESO keeps converging after the first settled window)."""
+        if self._refine is None or self.detector.level is None:
             return False
-        return self.classify(step, now_s)
+        group, before, t0 = self._refine
+        if before is None or t_s - t0 > self.p.refine_time_s or not self.detector.active:
+            self._refine = None
+            return False
+        s = self.slot(group[0])
+        if not (s.on and s.load == LoadStatus.ATTACHED):
+            self._refine = None
+            return False
+        u = self._unit_torque(group)
+        m = float(np.hypot(*(self.detector.level - before))) / float(np.hypot(*u))
+        if abs(m - s.estimated_mass_kg) < 0.05 * self.p.detect_mass_kg:
+            return False
+        for k in group:
+            self.slot(k).estimated_mass_kg = m
+        self.revision += 1  # republish without a new event
+        return True
 
     def classify(self, step: TorqueStep, now_s: float) -> bool:
         """Attribute a torque step to an attach, an expected release or an unexpected drop."""
+        self._refine = None
         d = np.array(step.delta_n_m)
         mag = float(np.hypot(*d))
         m_eq = mag / (self.g * self.lever_m)
@@ -955,6 +988,7 @@ class SlotManager:
                 s.estimated_mass_kg = m
                 s.load = LoadStatus.ATTACHED
                 self.warnings.pop(k, None)
+            self._refine = (group, None, step.t_s)  # the level before is filled in by on_eso
             where = f"slot {group[0]}" if len(group) == 1 else f"slots {group[0]} and {group[1]}"
             text = (f"load attached on {where}: ESO sees {_grams(m)} at azimuth "
                     f"{math.degrees(az):.0f} deg")
