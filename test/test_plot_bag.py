@@ -93,8 +93,14 @@ def test_stages_follow_load_attach_events_within_one_sample(flight_bag: Path) ->
                                         "S4: 170 g"]
 
 
-def test_rms_and_peak_error_per_stage_match_analytic_values(flight_bag: Path, tmp_path: Path) -> None:
-    doc = plot_bag.run(flight_bag, tmp_path / "out", progress=False)
+@pytest.fixture(scope="module")
+def plotted(flight_bag: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
+    out = tmp_path_factory.mktemp("plots")
+    return plot_bag.run(flight_bag, out, progress=False), out
+
+
+def test_rms_and_peak_error_per_stage_match_analytic_values(plotted: tuple[dict, Path]) -> None:
+    doc, out = plotted
     assert len(doc["stages"]) == 5
     for s, amp in zip(doc["stages"], ROLL_ERR):
         assert s["samples"] == pytest.approx(400, abs=2)
@@ -105,34 +111,50 @@ def test_rms_and_peak_error_per_stage_match_analytic_values(flight_bag: Path, tm
         # desired 3.1 rad, actual -3.1 rad: the error wraps to 2 pi - 6.2 rad, not 6.2 rad
         assert s["rms_deg"]["yaw"] == pytest.approx(math.degrees(2 * math.pi - 6.2), rel=1e-6)
     for name in ("attitude", "actuators", "eso"):
-        png = tmp_path / "out" / f"{name}.png"
-        pdf = tmp_path / "out" / f"{name}.pdf"
+        png = out / f"{name}.png"
+        pdf = out / f"{name}.pdf"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
         assert pdf.read_bytes()[:5] == b"%PDF-" and pdf.stat().st_size > 5_000
-    saved = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    saved = json.loads((out / "metrics.json").read_text())
     assert saved["stages"][4]["rms_deg"]["roll"] == pytest.approx(doc["stages"][4]["rms_deg"]["roll"])
 
 
 def test_stages_json_from_scenario_runner_overrides_events(flight_bag: Path, tmp_path: Path) -> None:
+    data = plot_bag.load_flight(flight_bag, progress=False)
     spec = {"stages": [{"name": "hover", "start": 0.0, "end": 8.0},
                        {"name": "loaded", "start_s": 8.0, "end_s": 20.0}]}
     (tmp_path / "stages.json").write_text(json.dumps(spec))
-    doc = plot_bag.run(flight_bag, tmp_path / "o", str(tmp_path / "stages.json"), progress=False)
-    assert [s["stage"] for s in doc["stages"]] == ["hover", "loaded"]
+    stages = plot_bag.stages_from_json(tmp_path / "stages.json", data.start_ns)
+    metrics = plot_bag.stage_metrics(data, stages)
+    assert [m.stage for m in metrics] == ["hover", "loaded"]
     hover_rms = math.degrees(math.sqrt((ROLL_ERR[0] ** 2 + ROLL_ERR[1] ** 2) / 4))
-    assert doc["stages"][0]["rms_deg"]["roll"] == pytest.approx(hover_rms, rel=0.01)
+    assert metrics[0].rms_deg["roll"] == pytest.approx(hover_rms, rel=0.01)
+    assert metrics[1].peak_deg["roll"] == pytest.approx(math.degrees(ROLL_ERR[4]), rel=0.01)
+    # absolute (epoch) times, as a scenario runner logging wall time would write them
+    epoch = {"time_base": "epoch", "stages": [{"name": "late", "start": data.start_ns / 1e9 + 16,
+                                               "end": data.start_ns / 1e9 + 20}]}
+    (tmp_path / "epoch.json").write_text(json.dumps(epoch))
+    late = plot_bag.stage_metrics(data, plot_bag.stages_from_json(tmp_path / "epoch.json",
+                                                                  data.start_ns))
+    assert late[0].rms_deg["roll"] == pytest.approx(math.degrees(ROLL_ERR[4]) / math.sqrt(2), rel=0.01)
     (tmp_path / "bad.json").write_text(json.dumps([{"name": "x", "start": 5, "end": 1}]))
     with pytest.raises(rb.BagError, match="ends"):
-        plot_bag.run(flight_bag, tmp_path / "o2", str(tmp_path / "bad.json"), progress=False)
+        plot_bag.stages_from_json(tmp_path / "bad.json", data.start_ns)
+    (tmp_path / "worse.json").write_text("{not json")
+    with pytest.raises(rb.BagError, match="cannot read stages"):
+        plot_bag.stages_from_json(tmp_path / "worse.json", data.start_ns)
 
 
 def test_cli_prints_metrics_and_reports_missing_topics(flight_bag: Path, tmp_path: Path) -> None:
     exe = [sys.executable, "-m", "ductopus_ros.tools.plot_bag"]
-    out = subprocess.run([*exe, str(flight_bag), "-o", str(tmp_path / "cli"), "--quiet"],
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run([*exe, str(flight_bag), "-o", str(tmp_path / "cli"), "--quiet",
+                          "--metrics-only"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "S4: 170 g" in out.stdout and "event at 16.00 s: +65 g" in out.stdout
-    assert (tmp_path / "cli" / "attitude.png").is_file()
+    row = next(line for line in out.stdout.splitlines() if line.startswith("S2: 60 g"))
+    assert f"{math.degrees(ROLL_ERR[2]) / math.sqrt(2):7.2f}/{math.degrees(ROLL_ERR[2]):7.2f}" in row
+    saved = json.loads((tmp_path / "cli" / "metrics.json").read_text())
+    assert saved["files"] == [] and len(saved["stages"]) == 5   # --metrics-only: no figures
     # a bag without the state topic: exit 2 and a message naming the topic and the bag's topics
     w = rb.BagWriter(tmp_path / "empty")
     w.close()

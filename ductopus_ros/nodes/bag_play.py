@@ -29,7 +29,6 @@ import rclpy
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rclpy.utilities import remove_ros_args
 
 from ductopus_ros import names
 from ductopus_ros.core import rosbag2 as rb
@@ -217,9 +216,34 @@ class BagPlayer(Node):
         self._thread.join(timeout=2.0)
 
 
+def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """(this program's arguments, argv for rclpy.init).
+
+    ``rclpy.utilities.remove_ros_args`` would also drop ``FROM:=TO`` tokens (rcl's deprecated
+    remap syntax), which are ``--remap`` values here as in ``ros2 bag play``; so only the
+    ``--ros-args ... [--]`` sections go to rclpy and everything else to argparse.
+    """
+    user: list[str] = []
+    ros: list[str] = [argv[0]] if argv else []
+    inside = False
+    for tok in argv[1:]:
+        if tok == "--ros-args":
+            inside = True
+            ros.append(tok)
+        elif inside and tok == "--":
+            inside = False
+            ros.append(tok)
+        elif inside:
+            ros.append(tok)
+        else:
+            user.append(tok)
+    return user, ros
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv if argv is None else argv)
-    args = parse_args(remove_ros_args(argv)[1:])
+    user, ros = split_ros_args(list(sys.argv if argv is None else argv))
+    args = parse_args(user)
+    argv = ros
     from ductopus_ros import node_util
 
     def make() -> BagPlayer:

@@ -277,7 +277,8 @@ class BagRecorder(Node):
                 qos.depth = self.overrides[name].depth or self.args.subscription_depth
             else:
                 qos = adapt_request(offers, self.args.subscription_depth)
-            type_hash = md.type_description_hash(type_name)
+            advertised = {str(p.topic_type_hash) for p in pubs} - {"INVALID"}
+            type_hash = sorted(advertised)[0] if advertised else md.type_description_hash(type_name)
             self.writer.add_topic(rb.TopicInfo(
                 name=name, type=type_name, definition=definition,
                 offered_qos_profiles=tuple(record_of(q) for q in offers),

@@ -3,6 +3,7 @@
 Usage::
 
     plot_bag BAG [-o OUT_DIR] [--stages STAGES.json] [--namespace /ductopus1] [--quiet]
+             [--metrics-only]
 
 Reads ``state`` (AttitudeState), ``control/setpoint`` (AttitudeSetpoint), ``control/eso``
 (EsoState), ``actuators/command`` (ActuatorCommand), ``slots/state`` and ``sim/loads``
@@ -369,7 +370,7 @@ def metrics_table(metrics: Iterable[StageMetrics]) -> str:
 
 
 def run(bag: str | Path, out_dir: str | Path | None = None, stages_json: str | None = None,
-        namespace: str = "", progress: bool = True) -> dict[str, Any]:
+        namespace: str = "", progress: bool = True, figures: bool = True) -> dict[str, Any]:
     """Load, compute stages and metrics, plot; returns the metrics document (also written)."""
     bag = Path(bag)
     out = Path(out_dir) if out_dir else (bag if bag.is_dir() else bag.parent) / "plots"
@@ -379,7 +380,8 @@ def run(bag: str | Path, out_dir: str | Path | None = None, stages_json: str | N
     stages = stages_from_json(stages_json, data.start_ns) if stages_json else \
         stages_from_events(events, t_end)
     metrics = stage_metrics(data, stages)
-    files = plot(data, stages, events, out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = plot(data, stages, events, out) if figures else []
     doc = {"bag": str(bag), "loads_source": data.loads_source,
            "events": [asdict(e) for e in events], "stages": [asdict(m) for m in metrics],
            "files": [str(f) for f in files]}
@@ -395,10 +397,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--stages", default="", help="stages JSON from the scenario runner")
     ap.add_argument("--namespace", default="", help="vehicle namespace of the topics")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--metrics-only", action="store_true",
+                    help="only metrics.json and the table, no figures (fast)")
     args = ap.parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
         doc = run(args.bag, args.out or None, args.stages or None, args.namespace,
-                  not args.quiet)
+                  not args.quiet, not args.metrics_only)
     except rb.BagError as exc:
         print(f"[ERROR] {exc}", file=sys.stderr)
         return 2
