@@ -18,3 +18,4 @@ uint64 actuator_frames_sent # SET_ACTUATOR_CONTROL_TARGET frames sent
 bool signing                # MAVLink 2 signing enabled
 uint8 board_system_id      # MAVLink system id of the board (0: none seen yet)
 float32[8] magnet_duty_reported  # 0..1 per slot as the board reports (SERVO_OUTPUT_RAW), NaN unknown
+uint8 magnet_fault_mask        # bit k set: slot k+1's last magnet command was not confirmed by the board after the retries
