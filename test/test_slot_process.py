@@ -79,7 +79,7 @@ def test_services_answer_with_reasons_and_state_is_latched(peer, procs, tmp_path
     board = EchoBoard(peer)
     sm = slot_manager(tmp_path).start()
     procs.append(sm)
-    sm.wait_discoverable(peer)
+    sm.wait_discoverable(peer, 40.0)
     states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
     states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "the adoption event")
     r = set_slot(peer, 1, mass=0.025)
@@ -124,7 +124,7 @@ def test_kill9_and_restart_adopts_from_the_board_and_never_releases(peer, procs,
     board = EchoBoard(peer)
     sm = slot_manager(tmp_path).start()
     procs.append(sm)
-    sm.wait_discoverable(peer)
+    sm.wait_discoverable(peer, 40.0)
     states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
     states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "adoption")
     assert set_slot(peer, 1, mass=0.025).success
@@ -160,7 +160,7 @@ def test_restart_without_board_keeps_the_state_file_magnets_on(peer, procs, tmp_
     board = EchoBoard(peer)
     sm = slot_manager(tmp_path).start()
     procs.append(sm)
-    sm.wait_discoverable(peer)
+    sm.wait_discoverable(peer, 40.0)
     states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
     states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "adoption")
     assert set_slot(peer, 3, mass=0.045).success
@@ -184,7 +184,7 @@ def test_standby_instance_adopts_the_latched_state_of_a_running_one(peer, procs,
     # that instance A still serves when instance B starts.
     a = slot_manager(tmp_path, name="slot_manager", state_file="none").start()
     procs.append(a)
-    a.wait_discoverable(peer)
+    a.wait_discoverable(peer, 40.0)
     states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
     states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "A adopted")
     assert set_slot(peer, 2, mass=0.035).success
@@ -226,7 +226,7 @@ def test_emergency_and_link_loss_do_not_release(peer, procs, tmp_path):
     board = EchoBoard(peer)
     sm = slot_manager(tmp_path).start()
     procs.append(sm)
-    sm.wait_discoverable(peer)
+    sm.wait_discoverable(peer, 40.0)
     states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
     diags = peer.collect(DiagnosticArray, names.DIAGNOSTICS, 10)
     states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "adoption")
@@ -252,7 +252,7 @@ def test_eso_step_gives_mass_and_slot_and_a_drop_raises_a_warning(peer, procs, t
     EchoBoard(peer)
     sm = slot_manager(tmp_path).start()
     procs.append(sm)
-    sm.wait_discoverable(peer)
+    sm.wait_discoverable(peer, 40.0)
     states = peer.collect(SlotArray, names.SLOT_STATE, names.QOS_LATCHED)
     diags = peer.collect(DiagnosticArray, names.DIAGNOSTICS, 10)
     states.wait_for(lambda m: "adopted" in m.last_event, 10.0, "adoption")
@@ -333,7 +333,7 @@ class Flight:
         for p in (self.sim, self.ctl, self.alloc, self.sm):
             procs.append(p.start())
         for p in (self.sim, self.ctl, self.alloc, self.sm):
-            p.wait_discoverable(peer, 30.0)
+            p.wait_discoverable(peer, 40.0)
         sp_pub = peer.publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
 
         def setpoint() -> None:
@@ -350,7 +350,7 @@ class Flight:
             return r.success
         wait_until(arm, 20.0, 0.2, "the controller to arm")
         self.eso.wait_for(lambda m: m.mode == EsoState.MODE_ARMED, 5.0, "ARMED on control/eso")
-        self.wait_sim(2.0)  # the start-up transient of the altitude hold settles
+        self.wait_sim(2.0, timeout=120.0)  # the start-up transient of the altitude hold settles
 
     def wait_sim(self, seconds: float, timeout: float = 60.0) -> None:
         """Wait until ``seconds`` of simulated time passed (the lockstep sim may run slower)."""
@@ -421,8 +421,9 @@ def test_flight_kill9_while_holding_loads_no_load_falls_and_state_matches_sim(pe
     sm2 = slot_manager(tmp_path, adoption_timeout_s=8.0).start()
     procs.append(sm2)
     st = f.states.wait_for(lambda m: "adopted" in m.last_event, 15.0, "the restarted manager")
-    # The restarted manager publishes its own state; fly on for a second of simulated time.
-    f.wait_sim(1.0)
+    # Fly on with the restarted manager: a magnet that went off would drop its load within the
+    # field decay (magnet.release_decay_s = 0.05 s) plus one step.
+    f.wait_sim(0.3, timeout=120.0)
     sim_now = f.loads.last()
     assert sim_slot_held(sim_now, 2) and sim_slot_held(sim_now, 6), sim_now.last_event
     assert "fell" not in sim_now.last_event

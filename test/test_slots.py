@@ -434,6 +434,14 @@ def test_board_that_keeps_reporting_off_marks_fault_and_link_loss_changes_nothin
     before = m.duties(2.0)
     m.on_board([math.nan] * 8, False, 2.0)
     assert m.duties(2.0) == before and m.health()[0] == S.Level.WARN
+    # A relay stuck ON after a requested release: WARN, cleared when the board confirms OFF.
+    m.on_board([0.0, 1.0] + [0.0] * 6, True, 3.0)
+    m.request(2, RELEASE, now_s=3.0)
+    m.on_board([0.0, 1.0] + [0.0] * 6, True, 3.1)
+    m.tick(4.2)
+    assert m.health() == (S.Level.WARN, "slot 2: released, but the board still reports the magnet ON")
+    m.on_board([0.0] * 8, True, 4.3)
+    assert m.health()[0] == S.Level.OK
 
 
 # ---- state file ---------------------------------------------------------------------------------

@@ -751,6 +751,12 @@ class SlotManager:
                 self._event(Level.ERROR, f"slot {s.number}: the board reports the magnet OFF "
                             f"for {now_s - s.mismatch_since_s:.1f} s although it is commanded ON")
                 changed = True
+            if not s.on and math.isfinite(s.mismatch_since_s) and s.number not in self.warnings \
+                    and now_s - s.mismatch_since_s >= self.p.board_confirm_timeout_s and self.board_link_up:
+                self.warnings[s.number] = (f"slot {s.number}: released, but the board still reports "
+                                           "the magnet ON")
+                self._event(Level.WARN, self.warnings[s.number])
+                changed = True
         cutoff = now_s - self.p.release_confirm_window_s
         self._recent_releases = [r for r in self._recent_releases if r[0] >= cutoff]
         return changed
@@ -783,6 +789,9 @@ class SlotManager:
                 continue
             reported_on = r > ON_THRESHOLD
             if reported_on == s.on:
+                if not s.on and s.number in self.warnings:
+                    self.warnings.pop(s.number)
+                    changed = True
                 if s.fault:
                     s.fault = False
                     self.warnings.pop(s.number, None)

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
@@ -61,9 +62,14 @@ class SlotManagerNode(Node):
         self.create_subscription(BoardStatus, names.BOARD_STATUS, self._on_board, names.QOS_STREAM)
         self.create_service(SetSlot, names.SLOT_SET, self._on_set)
         self.create_service(Trigger, names.SLOT_RELEASE_ALL, self._on_release_all)
-        self._tick_timer = self.create_timer(1.0 / self.params.update_rate_hz, self._tick)
-        self._state_timer = self.create_timer(1.0 / self.params.state_rate_hz, self._publish_state)
-        self.create_timer(1.0, self._diagnostics)
+        # Timers on the steady clock: with use_sim_time and no /clock yet, adoption and the
+        # low-rate state must still run (time stamps and the hit-and-hold schedule use ROS time).
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._tick_timer = self.create_timer(1.0 / self.params.update_rate_hz, self._tick,
+                                             clock=self._steady)
+        self._state_timer = self.create_timer(1.0 / self.params.state_rate_hz, self._publish_state,
+                                              clock=self._steady)
+        self.create_timer(1.0, self._diagnostics, clock=self._steady)
         self.get_logger().info(
             f"slot_manager: {self.core.count} slots, capacity {self.core.capacity_kg(1) * 1e3:.0f} g "
             f"single / {self.core.capacity_kg(2) * 1e3:.0f} g paired at hold duty "
@@ -81,10 +87,12 @@ class SlotManagerNode(Node):
         self.core.detector.threshold_n_m = params.detect_mass_kg * self.core.g * self.core.lever_m
         if params.update_rate_hz != old.update_rate_hz:
             self._tick_timer.cancel()
-            self._tick_timer = self.create_timer(1.0 / params.update_rate_hz, self._tick)
+            self._tick_timer = self.create_timer(1.0 / params.update_rate_hz, self._tick,
+                                                 clock=self._steady)
         if params.state_rate_hz != old.state_rate_hz:
             self._state_timer.cancel()
-            self._state_timer = self.create_timer(1.0 / params.state_rate_hz, self._publish_state)
+            self._state_timer = self.create_timer(1.0 / params.state_rate_hz, self._publish_state,
+                                                  clock=self._steady)
         if params.state_file != old.state_file:
             self.state_file = self._state_file_path(params.state_file)
         self.core.revision += 1  # capacities may have changed: republish
@@ -167,8 +175,9 @@ class SlotManagerNode(Node):
         self._eso_msgs += 1
         tau = [float(v) for v in msg.disturbance_torque]
         if not all(math.isfinite(v) for v in tau[:2]):
-            # Fall back on the definition in EsoState.msg: -z3 / b0.
-            tau = [(-float(z) / float(b)) if b else math.nan for z, b in zip(msg.z3, msg.b0)]
+            # Fall back on z3 / b0: with y'' = b0 u + f, an external torque tau gives f = b0 tau
+            # at steady state, which is what attitude_controller publishes as disturbance_torque.
+            tau = [(float(z) / float(b)) if b else math.nan for z, b in zip(msg.z3, msg.b0)]
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         sample = S.EsoSample(
             t_s=stamp if stamp > 0.0 else self._now(),
