@@ -27,6 +27,7 @@ import csv
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Sequence
 
@@ -331,7 +332,42 @@ def build_parser() -> argparse.ArgumentParser:
                          "from the prior's model plus sensor noise and bias, then exit")
     ap.add_argument("--csv", action="store_true", help="with --make-synthetic: write CSV")
     ap.add_argument("--seed", type=int, default=1, help="with --make-synthetic: noise seed")
+    ap.add_argument("--monte-carlo", type=int, default=0, metavar="N",
+                    help="benchmark: identify N synthetic sessions (prior = truth, seeds 1..N) "
+                         "and print percentiles of the relative errors, then exit")
+    ap.add_argument("--noise-scale", type=float, default=1.0,
+                    help="with --monte-carlo: multiply the sensor noise")
     return ap
+
+
+def monte_carlo(prior, runs: int, noise_scale: float, opts: IdentifyOptions) -> int:
+    """Recovery errors over many synthetic sessions (a benchmark, not a test)."""
+    from ..core.identify import recovery_errors
+
+    base = BenchConfig()
+    errors: dict[str, list[float]] = {}
+    sim_s, fit_s = [], []
+    for seed in range(1, runs + 1):
+        cfg = replace(base, seed=seed, force_noise_n=base.force_noise_n * noise_scale,
+                      torque_noise_n_m=base.torque_noise_n_m * noise_scale)
+        t0 = time.perf_counter()
+        log = bench_data.simulate(prior, cfg)
+        t1 = time.perf_counter()
+        result = identify(log, prior, opts)
+        fit_s.append(time.perf_counter() - t1)
+        sim_s.append(t1 - t0)
+        for k, e in recovery_errors(result, prior).items():
+            errors.setdefault(k, []).append(abs(e))
+    print(f"identify Monte-Carlo: {runs} synthetic bench sessions, noise x{noise_scale:g} "
+          f"(F {base.force_noise_n * noise_scale:g} N, T {base.torque_noise_n_m * noise_scale:g} "
+          "N m per axis), biases and weight on the sensor")
+    print(f"{'coefficient':<16}{'p50 |err| %':>12}{'p95 |err| %':>12}{'max |err| %':>12}")
+    for k, v in errors.items():
+        a = np.array(v) * 100
+        print(f"{k:<16}{np.percentile(a, 50):>12.4f}{np.percentile(a, 95):>12.4f}{a.max():>12.4f}")
+    print(f"time per session: simulate p50 {np.median(sim_s) * 1e3:.0f} ms, identify p50 "
+          f"{np.median(fit_s) * 1e3:.0f} ms, p95 {np.percentile(fit_s, 95) * 1e3:.0f} ms")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -357,6 +393,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"({log.cmd_t_s.size} commands, {log.ft_t_s.size} F/T samples, true values from "
               f"{prior_src})")
         return 0
+    if args.monte_carlo > 0:
+        return monte_carlo(prior, args.monte_carlo, args.noise_scale, IdentifyOptions())
     if not args.logs:
         print("[identify] no log given: identify BAG_OR_CSV [...] --out FILE", file=sys.stderr)
         return 1
