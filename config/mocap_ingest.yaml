@@ -31,6 +31,8 @@
       max_rate_rad_s: 30.0       # rad/s
       reaccept_frames: 10        # consecutive jumps / out-of-order samples before the new pose / stream is accepted
       stale_republish_s: 0.1     # s, period of re-publishing a stale state
+      max_age_s: 0.5             # s, drop samples captured longer ago (replayed/forged/other clock); 0 = off (bag replay)
+      future_tolerance_s: 0.05   # s, how far in the future a capture stamp may be
     filter:
       rate_cutoff_hz: 30.0       # Hz, first-order low-pass of body rates (lag ~ 1/(2 pi fc) = 5.3 ms)
       velocity_cutoff_hz: 10.0   # Hz, first-order low-pass of velocity

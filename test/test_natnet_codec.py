@@ -410,3 +410,30 @@ def test_server_answers_echo_bitstream_and_unknown_requests():
             assert srv.stats.bad_commands == 1
         finally:
             s.close()
+
+
+def test_client_counts_datagrams_the_kernel_dropped():
+    import socket
+    with MotiveServer() as srv:
+        cl = NatNetClient(NatNetClientConfig(command_port=srv.command_port,
+                                             socket_buffer_bytes=65536))
+        try:
+            run_until(cl, srv, lambda f: cl.connected)
+            tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            for _ in range(3000):          # far more than a 64 KiB buffer holds, unread
+                tx.sendto(N.empty(N.MessageId.KEEP_ALIVE), cl.local_address)
+            before = cl.stats.packets
+            n = -1
+            while cl.stats.packets != n:            # drain what the buffer held
+                n = cl.stats.packets
+                cl.poll(0.05)
+            # the kernel stamps the running drop count on datagrams queued after the drops
+            tx.sendto(N.empty(N.MessageId.KEEP_ALIVE), cl.local_address)
+            tx.close()
+            deadline = time.monotonic() + 2.0
+            while cl.stats.kernel_drops == 0 and time.monotonic() < deadline:
+                cl.poll(0.05)
+            got = cl.stats.packets - before - 1
+            assert got < 3000 and cl.stats.kernel_drops == 3000 - got
+        finally:
+            cl.close()

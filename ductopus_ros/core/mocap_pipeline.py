@@ -23,9 +23,9 @@ Health (counted, never raised):
 * tracking-valid flag honoured: an untracked frame is published with ``tracking_valid`` false
   and never updates attitude or rates;
 * frame-number gaps (missed frames) and repeats (same number again, dropped) counted;
-* out-of-order samples (older frame number or capture stamp) dropped; after
-  ``health.reaccept_frames`` consecutive ones the stream is taken as restarted (Motive restart
-  resets frame numbers) and followed again;
+* out-of-order samples (capture stamp not newer than the last one; the capture clock is
+  authoritative, frame numbers only tell repeats and gaps) dropped; after
+  ``health.reaccept_frames`` consecutive ones the source is taken as restarted and followed again;
 * jumps: position and attitude change bounded by ``jump_position_m + max_speed_m_s dt`` and
   ``jump_angle_rad + max_rate_rad_s dt``; a sample beyond is flagged and dropped; after
   ``health.reaccept_frames`` consecutive jumps the new pose is accepted as a re-acquisition
@@ -33,7 +33,9 @@ Health (counted, never raised):
 * stale after ``health.stale_frames`` frames without a fresh valid sample, counted by frame
   numbers (so invalid frames count) and by time (so a stopped stream counts), the frame period
   learned from the capture stamps;
-* sample age: capture time mapped to our clock (:class:`ClockMapper`) to publish time;
+* sample age: capture time mapped to our clock (:class:`ClockMapper`) to publish time; a sample
+  older than ``health.max_age_s`` at arrival (or from the future) is dropped as implausible
+  (replayed or forged datagram, or a source on another clock);
 * latency percentiles (:class:`LatencyStats`).
 """
 from __future__ import annotations
@@ -103,6 +105,12 @@ class HealthParams:
                                 "which the new pose or stream is accepted", lo=1, hi=100000)
     stale_republish_s: float = spec(0.1, "s", "period of re-publishing a stale state", lo=0.005,
                                     hi=10.0)
+    max_age_s: float = spec(0.5, "s", "samples captured longer ago than this (or more than "
+                            "future_tolerance_s in the future) are dropped as implausible; "
+                            "0 = no check (e.g. replaying a bag with its original stamps)",
+                            lo=0.0, hi=3600.0)
+    future_tolerance_s: float = spec(0.05, "s", "how far in the future a capture stamp may be "
+                                     "(clock mapping error)", lo=0.0, hi=10.0)
 
 
 @dataclass(frozen=True)
@@ -308,9 +316,11 @@ class HealthCounters:
     missed_frames: int = 0           # frames missing in those gaps
     repeats: int = 0
     out_of_order: int = 0
+    frame_number_resets: int = 0
     stream_restarts: int = 0
     jumps: int = 0
     jump_reacquisitions: int = 0
+    implausible_stamps: int = 0
     stale_events: int = 0
 
 
@@ -354,6 +364,7 @@ class MocapPipeline:
         self._q_prev: np.ndarray | None = None
         self._last_state: VehicleState | None = None
         self._count = 0
+        self._frames_since_valid = 0
         self._bad_order_run = 0
         self._jump_run = 0
         self.stale = True
@@ -406,33 +417,45 @@ class MocapPipeline:
         self._count += 1
         fn = s.frame_number if s.frame_number is not None else None
 
-        # ordering: repeats and out-of-order samples are dropped
-        if self._last_fn is not None and fn is not None and fn <= self._last_fn or (
-                self._last_stamp is not None and s.capture_stamp_s <= self._last_stamp):
-            if fn is not None and self._last_fn is not None and fn == self._last_fn:
+        # capture time against arrival: a replayed, forged or foreign-clock sample is dropped
+        if h.max_age_s > 0.0 and s.capture_local_s is not None:
+            age = s.recv_local_s - s.capture_local_s
+            if not (-h.future_tolerance_s <= age <= h.max_age_s):
+                c.implausible_stamps += 1
+                return None
+
+        # ordering by capture time (authoritative); the frame number tells repeats and gaps
+        last_fn, last_stamp = self._last_fn, self._last_stamp
+        if last_stamp is not None and s.capture_stamp_s <= last_stamp:
+            if fn is not None and fn == last_fn and s.capture_stamp_s == last_stamp:
                 c.repeats += 1
                 return None
             c.out_of_order += 1
             self._bad_order_run += 1
             if self._bad_order_run < h.reaccept_frames:
                 return None
-            c.stream_restarts += 1      # the source restarted: follow it from here
+            c.stream_restarts += 1      # the source restarted its clock: follow it from here
             self._restart()
+            last_fn = last_stamp = None
         self._bad_order_run = 0
 
         # frame numbering for samples without one: from the capture step
         if fn is None:
-            if self._last_stamp is not None:
-                steps = max(1, int(round((s.capture_stamp_s - self._last_stamp) / self.period_s)))
-            else:
-                steps = 1
-            fn = (self._last_fn if self._last_fn is not None else 0) + steps
-        if self._last_fn is not None and fn > self._last_fn + 1:
-            c.gaps += 1
-            c.missed_frames += fn - self._last_fn - 1
-        prev_stamp, prev_fn = self._last_stamp, self._last_fn
+            steps = 1 if last_stamp is None else max(
+                1, int(round((s.capture_stamp_s - last_stamp) / self.period_s)))
+            fn = (last_fn if last_fn is not None else 0) + steps
+        step = 1
+        if last_fn is not None:
+            if fn > last_fn + 1:
+                c.gaps += 1
+                c.missed_frames += fn - last_fn - 1
+                step = fn - last_fn
+            elif fn <= last_fn:
+                c.frame_number_resets += 1    # newer capture, older number: renumbered stream
+        prev_stamp, prev_fn = last_stamp, last_fn
         self._last_fn = fn
         self._last_stamp = s.capture_stamp_s
+        self._frames_since_valid += step
 
         # learn the frame period from consecutive capture stamps
         if prev_stamp is not None and prev_fn is not None and fn > prev_fn:
@@ -483,6 +506,7 @@ class MocapPipeline:
         self._ref = s
         self._q_prev = q
         self._last_valid_fn = fn
+        self._frames_since_valid = 0
         self._last_valid_recv = s.recv_local_s
         if self.stale:
             self.stale = False
@@ -497,7 +521,7 @@ class MocapPipeline:
                  publish: bool = True) -> VehicleState | None:
         """A sample that does not update the attitude: count towards staleness, and (for
         untracked frames) publish the last attitude with tracking_valid false."""
-        if self._last_valid_fn is None or fn - self._last_valid_fn >= self.health.stale_frames:
+        if self._last_valid_fn is None or self._frames_since_valid >= self.health.stale_frames:
             self._go_stale()
         if not publish:
             return None
@@ -513,6 +537,11 @@ class MocapPipeline:
                               fn, stamp, False)
         self._last_state = st
         return st
+
+    def reject_implausible(self) -> None:
+        """Count a sample the caller dropped because its capture stamps are impossible."""
+        self.counters.samples += 1
+        self.counters.implausible_stamps += 1
 
     def _restart(self) -> None:
         self._last_fn = None

@@ -31,6 +31,10 @@ from typing import Callable
 
 from . import natnet as N
 
+#: Linux: ask the kernel for the count of datagrams it dropped on a full receive buffer.
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
+_CMSG_SPACE = socket.CMSG_SPACE(4) if hasattr(socket, "CMSG_SPACE") else 0
+
 
 @dataclass(frozen=True)
 class NatNetClientConfig:
@@ -71,6 +75,7 @@ class ClientStats:
     other_messages: int = 0
     unsolicited: int = 0              # server info / model definitions nobody asked for
     socket_errors: int = 0
+    kernel_drops: int = 0             # datagrams the kernel dropped (receive buffer full)
 
     def count_error(self, exc: Exception) -> None:
         self.decode_errors += 1
@@ -115,14 +120,35 @@ class NatNetClient:
         self._next_keepalive = 0.0
         self._next_echo = 0.0
         self._want_models = True
+        self._drops: dict[int, int] = {}
         try:
             self._cmd.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, config.socket_buffer_bytes)
+            self._watch_drops(self._cmd)
             self._cmd.bind((config.local_interface, 0))
             self._cmd.setblocking(False)
         except OSError:
             self._cmd.close()
             raise
         self._sockets: list[socket.socket] = [self._cmd]
+
+    def _watch_drops(self, s: socket.socket) -> None:
+        try:
+            s.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+        except OSError:
+            return
+        self._drops[s.fileno()] = 0
+
+    def _recv(self, s: socket.socket) -> tuple[bytes, tuple[str, int]]:
+        if s.fileno() not in self._drops:
+            return s.recvfrom(65535)
+        data, anc, _flags, addr = s.recvmsg(65535, _CMSG_SPACE)
+        for level, typ, payload in anc:
+            if level == socket.SOL_SOCKET and typ == SO_RXQ_OVFL and len(payload) >= 4:
+                total = int.from_bytes(payload[:4], "little")
+                fd = s.fileno()
+                self.stats.kernel_drops += (total - self._drops[fd]) & 0xFFFFFFFF
+                self._drops[fd] = total
+        return data, addr
 
     # --- state --------------------------------------------------------------------------
     @property
@@ -206,7 +232,7 @@ class NatNetClient:
         for s in readable:
             while True:
                 try:
-                    data, addr = s.recvfrom(65535)
+                    data, addr = self._recv(s)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:
@@ -261,15 +287,15 @@ class NatNetClient:
     def _handle_message(self, msg: N.Message, recv_time_s: float) -> None:
         st = self.stats
         if isinstance(msg, N.ServerInfo):
-            try:
-                version = N.check_version(msg.natnet_version)
-            except N.UnsupportedVersion as exc:
-                st.count_error(exc)
-                return
             if self.server_info is not None:
                 # Motive answers each CONNECT once; a later one is a stray or corrupt datagram
                 # and must not change how frames are decoded.
                 st.unsolicited += 1
+                return
+            try:
+                version = N.check_version(msg.natnet_version)
+            except N.UnsupportedVersion as exc:
+                st.count_error(exc)
                 return
             self.server_info = msg
             self.version = version
@@ -304,6 +330,7 @@ class NatNetClient:
         try:
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, cfg.socket_buffer_bytes)
+            self._watch_drops(s)
             s.bind((group, port))
             s.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
                          socket.inet_aton(group) + socket.inet_aton(cfg.local_interface))

@@ -33,6 +33,7 @@ from ..core.natnet_client import NatNetClient, NatNetClientConfig, ReceivedFrame
 from ..node_util import declare_dataclass, diagnostic_status, publish_diagnostics, read_dataclass
 from ..node_util import run
 
+MAX_MOTIVE_LATENCY_S = 1.0     # exposure -> transmit beyond this: the stamps are not trusted
 _OK, _WARN, _STALE = 0, 1, 3      # diagnostic_msgs/DiagnosticStatus levels
 
 #: Parameters that need a restart (sockets / subscriptions are built from them).
@@ -207,10 +208,16 @@ class MocapIngest(Node):
         b = rf.body
         cm = self.clock_map
         capture_local = None
-        if f.mid_exposure_ticks > 0 and cm is not None:
+        # Motive's clock stamps are used only when plausible (exposure-to-transmit under
+        # 1 s): one corrupt datagram must not poison the clock mapping for its window.
+        if cm is not None and f.mid_exposure_ticks > 0 and \
+                0 <= (f.transmit_ticks - f.mid_exposure_ticks) * cm.inv_f < MAX_MOTIVE_LATENCY_S:
             cm.observe_frame(f.transmit_ticks, rf.recv_time_s)
             capture_local = cm.to_local(f.mid_exposure_ticks)
             capture_stamp = f.mid_exposure_ticks * cm.inv_f
+        elif f.mid_exposure_ticks > 0 or cm is None:
+            self.pipeline.reject_implausible()      # NatNet 3+ always sends the ticks
+            return
         else:
             capture_stamp = f.timestamp_s
         if b.tracking_valid:
@@ -271,8 +278,10 @@ class MocapIngest(Node):
             "samples": c.samples, "accepted": c.accepted,
             "invalid_tracking": c.invalid_tracking, "non_finite": c.non_finite,
             "gaps": c.gaps, "missed_frames": c.missed_frames, "repeats": c.repeats,
-            "out_of_order": c.out_of_order, "stream_restarts": c.stream_restarts,
+            "out_of_order": c.out_of_order, "frame_number_resets": c.frame_number_resets,
+            "stream_restarts": c.stream_restarts,
             "jumps": c.jumps, "jump_reacquisitions": c.jump_reacquisitions,
+            "implausible_stamps": c.implausible_stamps,
             "stale_events": c.stale_events,
             "latency_p50_ms": f"{lat[0] * 1e3:.3f}", "latency_p90_ms": f"{lat[1] * 1e3:.3f}",
             "latency_p99_ms": f"{lat[2] * 1e3:.3f}", "latency_max_ms": f"{self.latency.max() * 1e3:.3f}",
@@ -295,6 +304,7 @@ class MocapIngest(Node):
                 "frames_without_body": cs.frames_without_body,
                 "model_requests": cs.model_requests, "models_changed": cs.models_changed_events,
                 "echoes": cs.echoes_received, "socket_errors": cs.socket_errors,
+                "socket_drops": cs.kernel_drops, "unsolicited": cs.unsolicited,
                 "clock_offset_s": (f"{self.clock_map.offset_s():.6f}" if self.clock_map and
                                    self.clock_map.offset_s() is not None else ""),
             })
