@@ -6,7 +6,7 @@
 
 Starts the installed ``bag_record`` executable and a publisher process (this script with
 ``--publisher``) that sends std_msgs/UInt64 sequence numbers 0, 1, 2, ... on each topic (reliable,
-keep last 2000) at fixed absolute times; stops the recorder with SIGINT; reads the bag back with
+keep last 2000) at fixed absolute times and waits until the recorder acknowledged all; stops the recorder with SIGINT; reads the bag back with
 rosbags; prints throughput, lost / duplicated / reordered messages per topic and the recorder's
 CPU share (user + system time from /proc over the wall time of the run, 100 % = one core).
 Exit status 1 if any message was lost.
@@ -70,10 +70,11 @@ def run_publisher(n_topics: int, rate_hz: float, duration_s: float, wait_s: floa
             p.publish(data)
     wall = time.monotonic() - t0
     print("DONE", flush=True)
-    # let reliable delivery finish before the publishers disappear
-    time.sleep(0.5)
-    print(json.dumps({"sent_per_topic": total, "topics": n_topics, "publish_wall_s": wall}),
-          flush=True)
+    # reliable delivery: every message acknowledged by the recorder before the publishers go
+    from rclpy.duration import Duration
+    acked = all(p.wait_for_all_acked(Duration(seconds=30.0)) for p in pubs)
+    print(json.dumps({"sent_per_topic": total, "topics": n_topics, "publish_wall_s": wall,
+                      "acked": acked}), flush=True)
     node.destroy_node()
     rclpy.try_shutdown()
     return 0

@@ -95,11 +95,19 @@ def profile_of(r: rb.QosProfile, depth_floor: int = 10) -> QoSProfile:
 
 
 def adapt_request(offers: Sequence[QoSProfile], depth: int) -> QoSProfile:
-    """A subscription QoS that matches every publisher (rosbag2's adapt_request_to_offers)."""
+    """A subscription QoS that matches every publisher (rosbag2's adapt_request_to_offers).
+
+    Reliable only if every publisher is, transient local only if every publisher is. The
+    history is keep-all for reliable topics (depth 0 asks for that): DDS then holds samples
+    the recorder has not taken yet instead of overwriting them, so a recorder that falls
+    behind in a burst slows the publisher down rather than losing messages.
+    """
     reliable = bool(offers) and all(o.reliability == ReliabilityPolicy.RELIABLE for o in offers)
     latched = bool(offers) and all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers)
+    keep_all = reliable and depth == 0
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        history=HistoryPolicy.KEEP_ALL if keep_all else HistoryPolicy.KEEP_LAST,
+        depth=depth if depth > 0 else 1000,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
@@ -157,8 +165,9 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
                    help="ms between topic discovery passes")
     p.add_argument("--include-hidden-topics", action="store_true")
     p.add_argument("--use-sim-time", action="store_true", help="log time from /clock")
-    p.add_argument("--subscription-depth", type=int, default=1000,
-                   help="history depth of the recorder's subscriptions (deep: no loss at bursts)")
+    p.add_argument("--subscription-depth", type=int, default=0,
+                   help="history depth of the recorder's subscriptions; 0 (default): keep all "
+                        "for reliable topics, 1000 for best effort")
     p.add_argument("--chunk-max-age", type=float, default=0.5,
                    help="s: a chunk is closed and written at the latest this long after it opened "
                         "(bounds what a kill -9 loses)")
@@ -297,10 +306,31 @@ class BagRecorder(Node):
             if self.errors < 5:
                 self.get_logger().error(f"write failed on {topic}: {exc}")
 
+    def _drain(self) -> int:
+        """Take what DDS already received but the executor had not delivered (Ctrl-C)."""
+        taken = 0
+        for topic, sub in self.subs.items():
+            try:
+                with sub.handle:
+                    while True:
+                        got = sub.handle.take_message(sub.msg_type, True)
+                        if got is None:
+                            break
+                        data, info = got
+                        self.writer.write(topic, self._now(), data,
+                                          info.get("source_timestamp") or None)
+                        taken += 1
+            except Exception as exc:  # an invalid handle at shutdown ends the drain of this topic
+                self.get_logger().debug(f"drain of {topic} stopped: {exc}")
+        return taken
+
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
+        drained = self._drain()
+        if drained:
+            print(f"[bag_record] took {drained} queued messages before closing", flush=True)
         info = self.writer.close()
         counts = ", ".join(f"{t['topic_metadata']['name']}: {t['message_count']}"
                            for t in info["topics_with_message_count"])
