@@ -442,6 +442,13 @@ def test_board_that_keeps_reporting_off_marks_fault_and_link_loss_changes_nothin
     assert m.health() == (S.Level.WARN, "slot 2: released, but the board still reports the magnet ON")
     m.on_board([0.0] * 8, True, 4.3)
     assert m.health()[0] == S.Level.OK
+    # The bridge gives up on slot 5's command (BoardStatus.magnet_fault_mask bit 4): FAULT at once.
+    m.request(5, MAGNETISE, 0.0, now_s=5.0)
+    m.on_board([0.0] * 8, True, 5.1, fault_mask=1 << 4)
+    assert m.phase(m.slot(5), 5.1) == S.MagnetPhase.FAULT and m.health()[0] == S.Level.ERROR
+    assert "slot 5: the board did not confirm" in m.health()[1]
+    m.on_board([0.0] * 4 + [1.0] + [0.0] * 3, True, 5.5, fault_mask=0)
+    assert m.phase(m.slot(5), 5.5) == S.MagnetPhase.HOLD and m.health()[0] == S.Level.OK
 
 
 # ---- state file ---------------------------------------------------------------------------------

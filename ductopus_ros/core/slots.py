@@ -763,13 +763,15 @@ class SlotManager:
 
     # ---- board ------------------------------------------------------------------------------
 
-    def on_board(self, duties_reported: Sequence[float], link_up: bool, now_s: float) -> bool:
+    def on_board(self, duties_reported: Sequence[float], link_up: bool, now_s: float,
+                 fault_mask: int = 0) -> bool:
         """Compare the board's reported duties with the commands; adopt what it reports ON.
 
         A slot the board reports ON that this instance never commanded is adopted ON (never
         released without a request). A slot commanded ON that the board keeps reporting OFF
         becomes MAGNET_FAULT after ``board_confirm_timeout_s`` (the command keeps going).
-        Link loss changes nothing but the diagnostics.
+        A set bit k of ``fault_mask`` (the bridge gave up on slot k+1's command after its
+        retries) marks the slot at once. Link loss changes nothing but the diagnostics.
         """
         changed = False
         if self.board_link_up is not None and link_up != self.board_link_up:
@@ -783,9 +785,23 @@ class SlotManager:
         self.board_seen = True
         if not self.adopted:
             return changed
+        for s in self.slots:
+            if not fault_mask >> (s.number - 1) & 1:
+                continue
+            if s.on and not s.fault:
+                s.fault = True
+                self.warnings[s.number] = (f"slot {s.number}: the board did not confirm the magnet "
+                                           "command after the bridge's retries")
+                self._event(Level.ERROR, self.warnings[s.number])
+                changed = True
+            elif not s.on and s.number not in self.warnings:
+                self.warnings[s.number] = (f"slot {s.number}: the board did not confirm the "
+                                           "release after the bridge's retries")
+                self._event(Level.WARN, self.warnings[s.number])
+                changed = True
         for s, r in zip(self.slots, duties_reported):
             r = float(r)
-            if not math.isfinite(r):
+            if not math.isfinite(r) or fault_mask >> (s.number - 1) & 1:
                 continue
             reported_on = r > ON_THRESHOLD
             if reported_on == s.on:

@@ -168,7 +168,8 @@ class SlotManagerNode(Node):
         reported = [float(v) for v in msg.magnet_duty_reported]
         if msg.link_up and any(math.isfinite(v) for v in reported):
             self._board = reported
-        if self.core.on_board(reported, bool(msg.link_up), self._now()):
+        mask = int(getattr(msg, "magnet_fault_mask", 0))
+        if self.core.on_board(reported, bool(msg.link_up), self._now(), mask):
             self._publish_if_changed()
 
     def _on_eso(self, msg: EsoState) -> None:
