@@ -9,8 +9,7 @@ import time
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
-from rosgraph_msgs.msg import Clock
-from std_srvs.srv import SetBool, Trigger
+from std_srvs.srv import SetBool
 
 from ductopus_interfaces.msg import (ActuatorCommand, AttitudeSetpoint, AttitudeState,
                                      BoardStatus, MagnetCommand, SlotArray, SlotState)
@@ -162,46 +161,44 @@ def test_mocap_pose_and_natnet_frames_decode_to_the_simulated_pose(peer, procs, 
 
 
 def test_closed_loop_hover_through_ros_in_lockstep_for_10s(peer, procs):
-    """sim (lockstep, truth on `state`, /clock) + attitude_controller + actuator_allocator on sim
-    time: take off to 1 m with altitude hold, then 10 s of simulated hover must stay within
-    +-5 cm of 1 m and 1 deg of level; then a 25 g load on an unmagnetised slot is refused."""
-    sim = start(procs, peer, "sim", {"lockstep": True, "publish_state": True,
-                                     "clock.publish": True})
-    sim_time = {"use_sim_time": True}
+    """sim (lockstep, truth on `state`, /clock, hovering start at 1 m, torque gusts of 5 mN m)
+    + attitude_controller + actuator_allocator on sim time, hover thrust: 10 s of simulated
+    hover must stay within 0.5 deg of level and +-3 cm of 1 m; then a 25 g load on an
+    unmagnetised slot is refused."""
+    start(procs, peer, "sim", {**HOVERING, "lockstep": True, "publish_state": True,
+                               "clock.publish": True, "gust.torque_std_n_m": 0.005})
+    sim_time = {"use_sim_time": True, "scheduling.eso_every": 10}
     start(procs, peer, "attitude_controller", sim_time)
-    start(procs, peer, "actuator_allocator", sim_time)
+    start(procs, peer, "actuator_allocator", {"use_sim_time": True})
     truth = peer.collect(AttitudeState, names.SIM_TRUE_STATE, names.QOS_STREAM)
-    clock = peer.collect(Clock, names.CLOCK, 10)
-    clock.wait_count(5)
+    commands = peer.collect(ActuatorCommand, names.ACTUATORS, names.QOS_STREAM)
 
     sp = AttitudeSetpoint()
-    sp.thrust_mode = AttitudeSetpoint.THRUST_ALTITUDE
-    sp.altitude = 1.0
+    sp.thrust_mode = AttitudeSetpoint.THRUST_DIRECT
     sp.thrust = V.hover_thrust_n
     pub = peer.publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
     wait_until(lambda: pub.get_subscription_count() > 0, 10, what="controller subscribed")
     pub.publish(sp)
     req = SetBool.Request()
     req.data = True
-    r = None
-    def armed() -> bool:
-        nonlocal r
-        r = peer.call(SetBool, names.ARM, req)
-        return r.success
-    wait_until(armed, 20, 0.1, what="control/arm accepted")
+    wait_until(lambda: peer.call(SetBool, names.ARM, req).success, 20, 0.1,
+               what="control/arm accepted")
 
     def sim_t(m) -> float:
         return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-    t_armed = sim_t(truth.wait_count(1)[-1])
-    # take off and settle (4 s simulated), then 10 s of hover
-    truth.wait_for(lambda m: sim_t(m) > t_armed + 14.0, timeout=120, what="14 s of simulated flight")
-    hover = [m for m in list(truth.messages) if t_armed + 4.0 <= sim_t(m) <= t_armed + 14.0]
+    armed = commands.wait_for(lambda m: m.armed, what="an armed actuator command")
+    t0 = armed.source_stamp.sec + armed.source_stamp.nanosec * 1e-9    # the state it answers
+    truth.wait_for(lambda m: sim_t(m) > t0 + 10.0, timeout=180, what="10 s of simulated hover")
+    hover = [m for m in list(truth.messages) if t0 <= sim_t(m) <= t0 + 10.0]
     assert len(hover) > 1500                  # 200 Hz truth, few lost on loopback
     alt = np.array([-m.position.z for m in hover])
     tilt = np.degrees(np.array([max(abs(m.roll), abs(m.pitch)) for m in hover]))
-    assert np.all(np.abs(alt - 1.0) < 0.05), f"altitude {alt.min():.3f}..{alt.max():.3f} m"
-    assert tilt.max() < 1.0, f"tilt up to {tilt.max():.2f} deg"
+    assert np.all(np.abs(alt - 1.0) < 0.03), f"altitude {alt.min():.3f}..{alt.max():.3f} m"
+    assert tilt.max() < 0.5, f"tilt up to {tilt.max():.2f} deg"
+    assert tilt.max() > 0.005                 # the gusts did act: the loop was working
     assert sim_t(hover[-1]) - sim_t(hover[0]) == pytest.approx(10.0, abs=0.05)
+    # every step was commanded: the controller was in the loop the whole time
+    assert all(m.armed for m in list(commands.messages)[-100:])
 
     r = attach(peer, [3], 0.025)
     assert not r.success and "slot 3 is not magnetised" in r.message

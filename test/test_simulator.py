@@ -87,6 +87,10 @@ def test_disarm_stops_the_rotors_and_bad_demands_are_dropped_and_counted():
     assert not sim.set_demand(object())
     assert sim.rejected_demands == 2
     assert sim.true_state().armed         # the last good demand (hover) stays
+    # a hovering start is held until the first armed demand: disarmed ones before it do nothing
+    sim.step(ActuatorDemand((0.0, 0.0), (0, 0, 0, 0), False), 0.3)
+    assert sim.held_demands == 1 and np.all(sim.true_state().rotor_speed_rad_s > 800.0)
+    sim.step(ActuatorDemand((900.0, 900.0), (0, 0, 0, 0), True))
     sim.step(ActuatorDemand((900.0, 900.0), (0, 0, 0, 0), False), 0.3)
     assert np.all(sim.true_state().rotor_speed_rad_s < 1.0)
 

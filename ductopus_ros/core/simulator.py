@@ -51,7 +51,8 @@ class InitialParams:
                              "origin (up positive); at or below ground.rest_height_m: on the floor",
                              lo=0.0, hi=100.0)
     hovering: bool = spec(False, "", "start with the rotors at hover speed for the start mass "
-                          "(so attach tests need no take-off)")
+                          "(so attach tests need no take-off); held until the first armed "
+                          "actuator demand, disarmed demands before it are not applied")
     north_m: float = spec(0.0, "m", "initial NED north", lo=-100.0, hi=100.0)
     east_m: float = spec(0.0, "m", "initial NED east", lo=-100.0, hi=100.0)
     yaw_rad: float = spec(0.0, "rad", "initial yaw (0 = nose north)", lo=-math.pi, hi=math.pi)
@@ -249,7 +250,10 @@ class Simulator:
         self.armed = False
         # the watchdog runs from the first demand on: a hovering start holds until then
         self._last_demand_s: float | None = None
+        self.holding_initial_hover = False
+        self.held_demands = 0
         if init.hovering and not self.body.grounded:
+            self.holding_initial_hover = True
             w2 = AM.rotor_speed_sq_for(mp.mass_kg * self.vehicle.body.gravity_m_s2, 0.0,
                                        self.vehicle.rotor)
             w = [math.sqrt(max(float(x), 0.0)) for x in w2]
@@ -281,6 +285,13 @@ class Simulator:
         if len(w) != 2 or len(d) != 4 or not all(map(math.isfinite, w + d)):
             self.rejected_demands += 1
             return False
+        if self.holding_initial_hover:
+            if not armed:
+                # a hovering start is flown (as by a safety pilot) until the first armed demand:
+                # the disarmed output of a controller that is not armed yet is not applied
+                self.held_demands += 1
+                return True
+            self.holding_initial_hover = False
         wmax = self.vehicle.rotor.speed_max_rad_s
         dmax = self.vehicle.vane.deflection_max
         self.armed = armed
