@@ -258,3 +258,22 @@ def test_bad_parameters_are_refused_with_a_reason(change, text):
     flat.update(change)
     with pytest.raises(P.ParameterError, match=text):
         P.from_flat(TeleopParams, flat)
+
+
+def test_rc_receiver_channel_map_of_the_bridge_flies_the_same_node():
+    """mavlink_bridge's default rc/joy map (axes roll, pitch, throttle, yaw right/up positive;
+    buttons arm, kill) with the parameters the README gives."""
+    t = make(axis_roll=0, axis_pitch=1, axis_throttle=2, axis_yaw=3, invert_roll=False,
+             invert_yaw=False, invert_pitch=True, arm_mode="switch", arm_button=0,
+             disarm_button=-1, kill_button=1, altitude_hold_button=-1, deadband=0.0,
+             expo_roll_pitch=0.0)
+    assert t.on_joy([0.0, 0.0, -1.0, 0.0], [0, 0, 0, 0], 0.0) == []
+    assert t.on_joy([0.0, 0.0, -1.0, 0.0], [1, 0, 0, 0], 0.02) == [Action.ARM]   # switch up
+    t.on_joy([0.5, -1.0, 0.0, 1.0], [1, 0, 0, 0], 0.04)
+    out, _ = t.step(0.04)
+    assert out.roll_rad == pytest.approx(0.175)        # stick right: right wing down
+    assert out.pitch_rad == pytest.approx(0.35)        # stick pulled back: nose up
+    assert out.thrust_n == pytest.approx(15.6)         # throttle mid-travel: hover
+    assert out.yaw_rate_rad_s == pytest.approx(1.5)      # full right: clockwise
+    assert t.on_joy([0.0, 0.0, -1.0, 0.0], [0, 0, 0, 0], 0.06) == [Action.DISARM]  # switch down
+    assert t.on_joy([0.0, 0.0, -1.0, 0.0], [0, 1, 0, 0], 0.08) == [Action.EMERGENCY_STOP]
