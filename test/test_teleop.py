@@ -277,3 +277,20 @@ def test_rc_receiver_channel_map_of_the_bridge_flies_the_same_node():
     assert out.yaw_rate_rad_s == pytest.approx(1.5)      # full right: clockwise
     assert t.on_joy([0.0, 0.0, -1.0, 0.0], [0, 0, 0, 0], 0.06) == [Action.DISARM]  # switch down
     assert t.on_joy([0.0, 0.0, -1.0, 0.0], [0, 1, 0, 0], 0.08) == [Action.EMERGENCY_STOP]
+
+
+def test_actuators_reporting_disarmed_makes_the_yaw_reference_follow_again():
+    t = make(expo_yaw=0.0, deadband=0.0, yaw_lead_max_rad=0.0)
+    t.on_feedback(VehicleFeedback(1.0, 0.0, True, 0.0))
+    t.on_joy(*joy(yaw=-1.0), now_s=0.0)
+    t.on_armed_state(True)
+    out, _ = t.step(0.0)
+    assert out.yaw_rad == pytest.approx(1.0)           # captured at arming
+    t.on_feedback(VehicleFeedback(1.0, 0.0, True, 0.2))
+    t.on_joy(*joy(yaw=-1.0), now_s=0.2)
+    out, _ = t.step(0.2)
+    assert out.yaw_rad == pytest.approx(1.3)           # integrating while armed
+    t.on_armed_state(False)                             # e.g. the controller's failsafe disarmed
+    t.on_feedback(VehicleFeedback(-0.5, 0.0, True, 0.22))
+    out, _ = t.step(0.22)
+    assert out.yaw_rad == pytest.approx(-0.5) and not t.armed

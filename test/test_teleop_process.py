@@ -8,6 +8,8 @@ import threading
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import Joy
 from std_msgs.msg import Bool
 
@@ -78,6 +80,16 @@ def test_joy_maps_to_limited_setpoint_and_timeout_levels_it_with_lost_flag(peer,
     setpoints.wait_count(n0 + 25, 5.0)
     rate = (len(setpoints) - n0) / (setpoints.times[-1] - t0)
     assert 30.0 < rate < 70.0, f"setpoint rate {rate:.1f} Hz, expected about 50"
+    # run-time parameters: a good change applies, a bad one is refused with the reason
+    req = SetParameters.Request(parameters=[
+        Parameter("roll_max_rad", value=0.2).to_parameter_msg()])
+    assert peer.call(SetParameters, "/teleop/set_parameters", req).results[0].successful
+    setpoints.clear()
+    setpoints.wait_for(lambda m: abs(m.roll - 0.2) < 1e-9, 5.0, "roll limit 0.2 rad applied")
+    req = SetParameters.Request(parameters=[
+        Parameter("thrust_hover_n", value=40.0).to_parameter_msg()])
+    result = peer.call(SetParameters, "/teleop/set_parameters", req).results[0]
+    assert not result.successful and "min <= hover < max" in result.reason
     # Joy stream stops: after 0.5 s the setpoint is level, yaw held, flag raised
     joy.stop()
     stop_count = len(setpoints)

@@ -292,6 +292,11 @@ class Teleop:
             self._yaw_ref_initialised = False  # capture the measured yaw at arming
         self.armed = armed
 
+    def on_armed_state(self, armed: bool) -> None:
+        """What the actuators report (ActuatorCommand.armed): the truth about arming, also when
+        the controller disarmed itself (failsafe) or another client armed it."""
+        self.on_arm_result(armed)
+
     def on_kill_result(self, success: bool) -> None:
         """The controller confirmed the emergency stop (stops the repeats)."""
         if success:

@@ -15,7 +15,7 @@ from sensor_msgs.msg import Joy
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
-from ductopus_interfaces.msg import AttitudeSetpoint, AttitudeState
+from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState
 
 from .. import names, node_util
 from ..core.teleop import Action, PilotState, Teleop, TeleopOutput, TeleopParams, VehicleFeedback
@@ -36,6 +36,8 @@ class TeleopNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
         self.create_subscription(Joy, names.JOY, self._on_joy, names.QOS_SENSOR)
         self.create_subscription(AttitudeState, names.STATE, self._on_state, names.QOS_STREAM)
+        self.create_subscription(ActuatorCommand, names.ACTUATORS, self._on_actuators,
+                                 names.QOS_STREAM)
         self.cli_arm = self.create_client(SetBool, names.ARM)
         self.cli_kill = self.create_client(Trigger, names.EMERGENCY_STOP)
         self._lost_flag: bool | None = None
@@ -70,6 +72,11 @@ class TeleopNode(Node):
         self.core.on_feedback(VehicleFeedback(
             yaw_rad=msg.yaw, altitude_m=-msg.position.z,
             valid=bool(msg.tracking_valid and not msg.stale), stamp_s=time.monotonic()))
+
+    def _on_actuators(self, msg: ActuatorCommand) -> None:
+        if bool(msg.armed) != self.core.armed:
+            self.get_logger().info(f"actuators report {'armed' if msg.armed else 'disarmed'}")
+            self.core.on_armed_state(bool(msg.armed))
 
     # --- outputs --------------------------------------------------------------------------------
     def _tick(self) -> None:
