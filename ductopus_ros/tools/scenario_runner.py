@@ -214,8 +214,8 @@ class Runner:
         with self.lock:
             self.ref = ref
 
-    def event(self, kind: str, **data: Any) -> None:
-        payload = dict(type=kind, t=round(self.now(), 4), **data)
+    def event(self, event_type: str, **data: Any) -> None:
+        payload = dict(type=event_type, t=round(self.now(), 4), **data)
         self.pub_ev.publish(self.String(data=json.dumps(payload)))
 
     # --- services --------------------------------------------------------------------------
@@ -343,7 +343,7 @@ class Flight:
             self.say(f"== stage {step.name}: {step.label}")
             self.r.event("stage", name=step.name, label=step.label)
             return None
-        self.r.event("step", index=step.index, kind=k, text=step.describe())
+        self.r.event("step", index=step.index, step=k, text=step.describe())
         if k in S.TIMED:
             self.say(step.describe())
             alt0 = self.altitude_m
@@ -395,6 +395,12 @@ class Flight:
         if step.slot != "suggested":
             return int(step.slot)
         state = self.r.slot_state(self.last_change_t)
+        deadline = time.monotonic() + 5.0
+        # Right after start-up the slot manager may still be adopting (suggests nothing yet).
+        while (state is None or not 1 <= state.suggested_slot <= SLOT_COUNT) and \
+                time.monotonic() < deadline:
+            time.sleep(0.05)
+            state = self.r.slot_state(self.last_change_t, timeout=0.0)
         if state is None:
             raise RuntimeError("no slots/state received, so there is no suggested slot")
         if not 1 <= state.suggested_slot <= SLOT_COUNT:
@@ -622,7 +628,7 @@ class Flight:
 
 def main(argv: list[str] | None = None) -> int:
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.utilities import remove_ros_args
 
     args_all = list(sys.argv if argv is None else argv)
@@ -630,6 +636,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenario", help="scenario file, or a name in config/scenarios/")
     ap.add_argument("-o", "--metrics", help="write the metrics JSON here")
     ap.add_argument("--table", help="write the results table (text) here; a .md twin next to it")
+    ap.add_argument("--stages", help="write the stage times here (plot_bag --stages, epoch seconds)")
     ap.add_argument("--vehicle", help="vehicle parameter file (default: the package's ductopus.yaml)")
     ap.add_argument("--measure", choices=("auto", "state", "truth"), default="auto",
                     help="score against `state` or the sim's truth (auto: truth when published)")
@@ -656,7 +663,7 @@ def main(argv: list[str] | None = None) -> int:
     node = rclpy.create_node("scenario_runner")
     out = lambda s: print(s, flush=True)  # noqa: E731
     runner = Runner(node, sc, vehicle, opts.measure, out)
-    executor = MultiThreadedExecutor(num_threads=3)
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
@@ -674,6 +681,11 @@ def main(argv: list[str] | None = None) -> int:
             Path(opts.table).parent.mkdir(parents=True, exist_ok=True)
             Path(opts.table).write_text(text + "\n")
             Path(opts.table).with_suffix(".md").write_text(res.table(markdown=True) + "\n")
+        if opts.stages:
+            Path(opts.stages).parent.mkdir(parents=True, exist_ok=True)
+            Path(opts.stages).write_text(json.dumps({"time_base": "epoch", "stages": [
+                {"name": s[0], "label": s[1], "start": s[2], "end": s[3]}
+                for s in flight.stages if len(s) > 3]}, indent=2))
         code = 0 if res.passed else 1
     except RuntimeError as exc:
         print(f"[scenario_runner] cannot run: {exc}", file=sys.stderr, flush=True)
@@ -683,7 +695,9 @@ def main(argv: list[str] | None = None) -> int:
         code = 130
     finally:
         # Leave a level hover reference behind (never a release, never a disarm on our own).
+        runner.timer.cancel()
         executor.shutdown(timeout_sec=2.0)
+        spin.join(timeout=3.0)
         node.destroy_node()
         rclpy.try_shutdown()
     return code

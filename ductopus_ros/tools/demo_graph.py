@@ -1,0 +1,407 @@
+"""The whole ductopus graph as separate processes, as ``scripts/demo`` runs it (no launch needed).
+
+    python -m ductopus_ros.tools.demo_graph --scenario paper_flight --out output/demo-X
+
+Starts, each as its own process exactly as ``ros2 run ductopus_ros <exe>`` would (the installed
+executables in ``lib/ductopus_ros``, ``--ros-args`` with the vehicle file, the node's own parameter
+file ``config/<node>.yaml`` and a few overrides):
+
+* ``sim`` — vehicle, payloads, OptiTrack emulation served as **NatNet** on loopback (free ports),
+  flight-board stand-in speaking **MAVLink** on a free UDP port (``board.mode: mavlink``); its
+  ROS ``mocap/pose`` is remapped to ``sim/mocap/pose`` so the only ``mocap/pose`` is mocap_ingest's;
+* ``mocap_ingest`` (NatNet client of the sim's Motive), ``attitude_controller``,
+  ``actuator_allocator``, ``slot_manager``, ``mavlink_bridge`` (to the board stand-in);
+* ``bag_record -a`` into ``<out>/bag``;
+
+then runs ``scenario_runner`` on the scenario, stops everything with SIGINT (recorder first, so the
+bag ends with the flight), checks every process exited cleanly, draws the plots with ``plot_bag``
+and checks the bag opens in the ``rosbags`` reader. Everything lands in one output folder. Exit
+status: the scenario runner's (0 pass, 1 criteria failed, 2 graph/scenario error), or 3 when a
+process did not start or stop cleanly or the bag does not open.
+
+The same :class:`Graph` serves ``test/test_demo_process.py`` and ``scripts/bench_pipeline.py``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from .. import names as N
+from ..core.params import default_config_dir
+
+ROOT = Path(__file__).resolve().parents[2]
+#: nodes that model the vehicle and take config/ductopus.yaml (as the launch files give it)
+VEHICLE_NODES = ("sim", "attitude_controller", "actuator_allocator", "slot_manager")
+
+
+def lib_dir() -> Path:
+    """Where the installed executables are (what ``ros2 run`` execs)."""
+    env = os.environ.get("DUCTOPUS_LIB")
+    if env:
+        return Path(env)
+    return ROOT / "install" / "ductopus_ros" / "lib" / "ductopus_ros"
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A currently free loopback port (UDP by default)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Proc:
+    """One executable as its own process, its output in a log file."""
+
+    name: str
+    cmd: list[str]
+    log_path: Path
+    env: dict[str, str]
+    popen: subprocess.Popen | None = None
+    exit_code: int | None = None
+    nice: int = 0          # CPU priority increment (negative: more CPU share; needs privileges)
+    rt_priority: int = 0   # SCHED_RR priority (1..99) for the real-time chain; 0: normal scheduling
+
+    def start(self) -> "Proc":
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self._log = open(self.log_path, "wb")
+        nice = self.nice
+        rt = self.rt_priority
+
+        def prio() -> None:
+            if rt:
+                try:
+                    os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(rt))
+                except (OSError, AttributeError):
+                    pass   # not permitted: fall back to nice below
+            # Runs in the child after setsid(): with CFS autogrouping (Linux default) a new
+            # session is a scheduling group of its own, so the group's nice is what counts.
+            if nice:
+                try:
+                    os.setpriority(os.PRIO_PROCESS, 0, nice)
+                    with open("/proc/self/autogroup", "w") as f:
+                        f.write(str(nice))
+                except OSError:
+                    pass   # not permitted / no autogroups: run at normal priority
+
+        self.popen = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT,
+                                      env=self.env, start_new_session=True, preexec_fn=prio)
+        return self
+
+    @property
+    def pid(self) -> int:
+        assert self.popen is not None
+        return self.popen.pid
+
+    def running(self) -> bool:
+        return self.popen is not None and self.popen.poll() is None
+
+    def log(self) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def stop(self, timeout_s: float = 15.0) -> int:
+        """SIGINT (Ctrl-C), wait; SIGKILL if it hangs (exit code then -9)."""
+        if self.popen is None:
+            return 0
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGINT)
+            try:
+                self.popen.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(5)
+        self._log.close()
+        self.exit_code = self.popen.returncode
+        return self.exit_code
+
+    def clean(self) -> bool:
+        return self.exit_code in (0, -signal.SIGINT, 130) and "Traceback" not in self.log()
+
+
+@dataclass
+class GraphOptions:
+    out_dir: Path
+    namespace: str = ""
+    record: bool = True
+    control_rate_hz: float | None = None      # attitude_controller scheduling.rate_hz
+    mocap_rate_hz: float | None = None        # sim mocap.rate_hz
+    controller_type: str | None = None        # ladrc | pid
+    extra_params: dict[str, dict[str, Any]] = field(default_factory=dict)  # exe -> {key: value}
+    nodes: Sequence[str] = ("sim", "mocap_ingest", "attitude_controller", "actuator_allocator",
+                            "slot_manager", "mavlink_bridge")
+    #: nice value of the real-time chain (mocap -> controller -> allocator -> bridge -> board):
+    #: on a shared machine a 25 ms scheduling hiccup is a FAILSAFE (3 mocap frames), as on a
+    #: companion computer the chain would get real-time priority. 0 disables.
+    chain_nice: int = -10
+    #: SCHED_RR priority of the real-time chain when permitted (root / CAP_SYS_NICE), as a flight
+    #: computer runs its control loop; the kernel's RT throttling still leaves 5 % to the rest.
+    #: 0: normal scheduling with ``chain_nice`` only.
+    chain_rt_priority: int = 20
+    #: nice value of the other processes (slot manager, recorder, scenario runner)
+    other_nice: int = -5
+
+
+class Graph:
+    """Start / stop the node graph of the demo."""
+
+    def __init__(self, opts: GraphOptions, env: dict[str, str] | None = None) -> None:
+        self.opts = opts
+        self.env = dict(os.environ if env is None else env)
+        self.env.setdefault("PYTHONUNBUFFERED", "1")
+        self.env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")
+        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        cfg = default_config_dir()
+        if cfg is None:
+            raise FileNotFoundError("config/ductopus.yaml not found: run scripts/setup")
+        self.config = cfg
+        self.ports = dict(natnet_command=free_port(), natnet_data=free_port(),
+                          mavlink=free_port())
+        self.procs: list[Proc] = []
+        self.logs = opts.out_dir / "logs"
+
+    # --- commands ----------------------------------------------------------------------------
+    def ros_args(self, exe: str, params: dict[str, Any], remaps: dict[str, str] | None = None
+                 ) -> list[str]:
+        """--ros-args: vehicle file, the node's file, then our overrides as a file of their own.
+
+        The overrides go in a parameter file keyed ``/**/<node>`` after the node's own file: a
+        node-specific entry beats ``/**`` (and ``-p``) in rcl, so this is the way they always win.
+        """
+        args = ["--ros-args"]
+        if self.opts.namespace:
+            args += ["-r", f"__ns:={self.opts.namespace}"]
+        files = [self.config / f"{exe}.yaml"]
+        if exe in VEHICLE_NODES:
+            files.insert(0, self.config / "ductopus.yaml")
+        for f in files:
+            if f.is_file():
+                args += ["--params-file", str(f)]
+        merged = dict(params)
+        merged.update(self.opts.extra_params.get(exe, {}))
+        if merged:
+            tree: dict[str, Any] = {}
+            for key, value in merged.items():
+                node = tree
+                *groups, leaf = key.split(".")
+                for g in groups:
+                    node = node.setdefault(g, {})
+                node[leaf] = value
+            path = self.opts.out_dir / "params" / f"{exe}.yaml"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            import yaml
+            path.write_text("# overrides written by demo_graph for this run\n" + yaml.safe_dump(
+                {f"/**/{exe}": {"ros__parameters": tree}}, sort_keys=False))
+            args += ["--params-file", str(path)]
+        for a, b in (remaps or {}).items():
+            args += ["-r", f"{a}:={b}"]
+        return args
+
+    def node_params(self) -> dict[str, tuple[dict[str, Any], dict[str, str]]]:
+        p = self.ports
+        o = self.opts
+        sim: dict[str, Any] = {"board.mode": "mavlink",
+                               "board.connection": f"udpin:127.0.0.1:{p['mavlink']}",
+                               "natnet.enabled": True, "natnet.bind_address": "127.0.0.1",
+                               "natnet.command_port": p["natnet_command"],
+                               "natnet.data_port": p["natnet_data"], "publish_state": False}
+        if o.mocap_rate_hz:
+            sim["mocap.rate_hz"] = float(o.mocap_rate_hz)
+        ctl: dict[str, Any] = {}
+        if o.control_rate_hz:
+            ctl["scheduling.rate_hz"] = float(o.control_rate_hz)
+        if o.mocap_rate_hz:
+            ctl["failsafe.mocap_period_s"] = 1.0 / float(o.mocap_rate_hz)
+        if o.controller_type:
+            ctl["controller_type"] = o.controller_type
+        ingest: dict[str, Any] = {"source": "natnet", "natnet.server_address": "127.0.0.1",
+                                  "natnet.command_port": p["natnet_command"],
+                                  "natnet.transport": "unicast",
+                                  "natnet.local_interface": "127.0.0.1"}
+        if o.mocap_rate_hz:
+            ingest["health.nominal_rate_hz"] = float(o.mocap_rate_hz)
+        bridge = {"link.connection": f"udpout:127.0.0.1:{p['mavlink']}"}
+        return {
+            # the sim's own ROS pose stream must not collide with mocap_ingest's mocap/pose
+            "sim": (sim, {N.MOCAP_POSE: f"sim/{N.MOCAP_POSE}"}),
+            "mocap_ingest": (ingest, {}),
+            "attitude_controller": (ctl, {}),
+            "actuator_allocator": ({}, {}),
+            "slot_manager": ({"state_file": "none"}, {}),
+            "mavlink_bridge": (bridge, {}),
+        }
+
+    def command(self, exe: str) -> list[str]:
+        path = lib_dir() / exe
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} is not installed: run scripts/setup")
+        params, remaps = self.node_params()[exe]
+        return [str(path), *self.ros_args(exe, params, remaps)]
+
+    def recorder_command(self) -> list[str]:
+        return [str(lib_dir() / "bag_record"), "-a", "-o", str(self.opts.out_dir / "bag"),
+                *(["--ros-args", "-r", f"__ns:={self.opts.namespace}"] if self.opts.namespace else [])]
+
+    def runner_command(self, scenario: str, extra: Sequence[str] = ()) -> list[str]:
+        out = self.opts.out_dir
+        cmd = [str(lib_dir() / "scenario_runner"), scenario, "-o", str(out / "metrics.json"),
+               "--table", str(out / "results.txt"), "--stages", str(out / "stages.json"), *extra]
+        if self.opts.namespace:
+            cmd += ["--ros-args", "-r", f"__ns:={self.opts.namespace}"]
+        return cmd
+
+    # --- life cycle --------------------------------------------------------------------------
+    def start(self, settle_s: float = 1.0) -> None:
+        chain = {"sim", "mocap_ingest", "attitude_controller", "actuator_allocator",
+                 "mavlink_bridge"}
+        for exe in self.opts.nodes:
+            nice = self.opts.chain_nice if exe in chain else self.opts.other_nice
+            # the flight software above the simulated world, so the sim's physics bursts never
+            # hold up a control step (SCHED_RR slices are 100 ms at one priority)
+            rt = 0 if exe not in chain else (
+                self.opts.chain_rt_priority if exe == "sim" else self.opts.chain_rt_priority + 10)
+            self.procs.append(Proc(exe, self.command(exe), self.logs / f"{exe}.log", self.env,
+                                   nice=nice, rt_priority=rt).start())
+        if self.opts.record:
+            self.procs.append(Proc("bag_record", self.recorder_command(),
+                                   self.logs / "bag_record.log", self.env,
+                                   nice=self.opts.other_nice).start())
+        deadline = time.monotonic() + settle_s
+        while time.monotonic() < deadline:
+            self.check_alive()
+            time.sleep(0.05)
+
+    def check_alive(self) -> None:
+        for p in self.procs:
+            if not p.running():
+                raise RuntimeError(f"{p.name} exited with {p.popen.returncode if p.popen else '?'} "
+                                   f"right after start:\n{p.log()[-3000:]}")
+
+    def run_scenario(self, scenario: str, extra: Sequence[str] = (), echo: bool = True,
+                     timeout_s: float | None = None) -> int:
+        """Run scenario_runner to its end (output echoed and kept in logs/scenario_runner.log)."""
+        runner = Proc("scenario_runner", self.runner_command(scenario, extra),
+                      self.logs / "scenario_runner.log", self.env, nice=self.opts.other_nice)
+        runner.start()
+        pos = 0
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            done = not runner.running()
+            if echo:
+                text = runner.log()
+                if len(text) > pos:
+                    print(text[pos:], end="", flush=True)
+                    pos = len(text)
+            if done:
+                break
+            if deadline is not None and time.monotonic() > deadline:
+                runner.stop()
+                return 124
+            time.sleep(0.1)
+        runner.stop()
+        return int(runner.exit_code if runner.exit_code is not None else 2)
+
+    def stop(self) -> list[Proc]:
+        """Recorder first, then the nodes in reverse start order; returns the unclean ones."""
+        order = [p for p in self.procs if p.name == "bag_record"] + \
+            [p for p in reversed(self.procs) if p.name != "bag_record"]
+        for p in order:
+            p.stop()
+        return [p for p in order if not p.clean()]
+
+    def __enter__(self) -> "Graph":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for p in self.procs:
+            if p.running():
+                p.stop()
+
+
+def check_bag(bag: Path) -> tuple[int, dict[str, int]]:
+    """Open the bag directory with the rosbags reader; returns (messages, per-topic counts)."""
+    from rosbags.rosbag2 import Reader
+
+    counts: dict[str, int] = {}
+    with Reader(bag) as reader:
+        for conn in reader.connections:
+            counts[conn.topic] = counts.get(conn.topic, 0) + conn.msgcount
+        total = reader.message_count
+    return total, counts
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="demo_graph", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="paper_flight")
+    ap.add_argument("--out", required=True, help="output folder (created)")
+    ap.add_argument("--namespace", default="")
+    ap.add_argument("--no-plots", action="store_true")
+    opts = ap.parse_args(argv)
+    out = Path(opts.out)
+    out.mkdir(parents=True, exist_ok=True)
+    graph = Graph(GraphOptions(out_dir=out, namespace=opts.namespace))
+    say = lambda s: print(f"[demo] {s}", flush=True)  # noqa: E731
+    say(f"output folder {out}")
+    say(f"ROS_DOMAIN_ID={graph.env.get('ROS_DOMAIN_ID', '0')} "
+        f"ROS_AUTOMATIC_DISCOVERY_RANGE={graph.env.get('ROS_AUTOMATIC_DISCOVERY_RANGE')}")
+    say(f"NatNet on 127.0.0.1:{graph.ports['natnet_command']}/{graph.ports['natnet_data']}, "
+        f"MAVLink board stand-in on udp 127.0.0.1:{graph.ports['mavlink']}")
+    code = 3
+    with graph:
+        try:
+            graph.start()
+        except (RuntimeError, FileNotFoundError) as exc:
+            say(f"the graph did not start: {exc}")
+            graph.stop()
+            return 3
+        say("started: " + ", ".join(f"{p.name} (pid {p.pid})" for p in graph.procs))
+        code = graph.run_scenario(opts.scenario)
+        say(f"scenario_runner exited with {code}; stopping the graph with SIGINT")
+        unclean = graph.stop()
+    for p in graph.procs:
+        say(f"  {p.name:20s} exit {p.exit_code}{'' if p.clean() else '  NOT CLEAN, see ' + str(p.log_path)}")
+    if unclean:
+        code = code or 3
+    bag = out / "bag"
+    if graph.opts.record:
+        try:
+            total, counts = check_bag(bag)
+            say(f"bag {bag}: {total} messages on {len(counts)} topics (opened with the rosbags reader)")
+            (out / "bag_topics.json").write_text(json.dumps(counts, indent=2))
+        except Exception as exc:  # any reader error means the bag is not usable
+            say(f"the bag does not open in the rosbags reader: {exc}")
+            code = code or 3
+        if not opts.no_plots:
+            stages = out / "stages.json"
+            cmd = [str(lib_dir() / "plot_bag"), str(bag), "-o", str(out / "plots"), "--quiet"]
+            if stages.is_file():
+                cmd += ["--stages", str(stages)]
+            if opts.namespace:
+                cmd += ["--namespace", opts.namespace]
+            plot = subprocess.run(cmd, env=graph.env, capture_output=True, text=True)
+            (out / "logs" / "plot_bag.log").write_text(plot.stdout + plot.stderr)
+            if plot.returncode == 0:
+                say(f"plots in {out / 'plots'}")
+            else:
+                say(f"plot_bag failed ({plot.returncode}): {(plot.stdout + plot.stderr)[-1500:]}")
+                code = code or 3
+    results = out / "results.txt"
+    if results.is_file():
+        print("\n" + results.read_text(), flush=True)
+    say(f"done: {'PASS' if code == 0 else 'FAIL'} (exit {code}); everything is in {out}")
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
