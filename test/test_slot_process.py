@@ -426,7 +426,7 @@ def test_flight_kill9_while_holding_loads_no_load_falls_and_state_matches_sim(pe
     f.wait_sim(0.3, timeout=120.0)
     sim_now = f.loads.last()
     assert sim_slot_held(sim_now, 2) and sim_slot_held(sim_now, 6), sim_now.last_event
-    assert "fell" not in sim_now.last_event
+    assert not [m.last_event for m in f.loads.messages if "fell" in m.last_event]
     for k in range(1, 9):
         assert magnet_on(st, k) == (slot(sim_now, k).duty > 0.5), k
         if sim_slot_held(sim_now, k):

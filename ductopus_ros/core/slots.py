@@ -44,8 +44,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from .attachment import (SlotError, are_adjacent, check_slots, hold_capacity_kg,
-                         load_position_frd, load_torque_frd, slot_azimuth_rad,
-                         unilateral_capacity_kg)
+                         load_torque_frd, slot_azimuth_rad, unilateral_capacity_kg)
 from .params import ParameterError, VehicleParams, spec
 
 MAX_SLOTS = 8          # the interfaces carry eight slots (MagnetCommand.duty is float32[8])
@@ -292,11 +291,12 @@ class TorqueStepDetector:
 
     The filtered torque tau_f follows tau_f += (1 - exp(-dt/T)) (tau - tau_f) with T =
     ``eso_filter_time_constant_s`` and dt from the sample stamps (so it works on sim time and at
-    any ESO rate). tau_f is *settled* when it stayed within ``settle_tolerance_n_m`` for
+    any ESO rate). tau_f is *settled* when it stayed within ``settle_tolerance_n_m`` over
     ``settle_time_s`` (slope test on the window means) and the body rates are small. A settled
     window mean that differs from the baseline (the last settled level) by more than the
-    detection threshold is a :class:`TorqueStep`; smaller differences are drift, followed slowly. Disarming or a gap in the
-    samples restarts everything (a baseline is only valid in one continuous flight).
+    detection threshold is a :class:`TorqueStep`; smaller differences are drift, followed
+    slowly. Disarming or a gap in the samples restarts everything (a baseline is only valid in
+    one continuous flight).
     """
 
     def __init__(self, params: SlotManagerParams, threshold_n_m: float) -> None:
@@ -348,7 +348,8 @@ class TorqueStepDetector:
         self.filtered = self.filtered + a * (tau - self.filtered)
         if math.isfinite(s.estimated_mass_kg):
             self.mass_filtered = (s.estimated_mass_kg if not math.isfinite(self.mass_filtered)
-                                  else self.mass_filtered + a * (s.estimated_mass_kg - self.mass_filtered))
+                                  else self.mass_filtered
+                                  + a * (s.estimated_mass_kg - self.mass_filtered))
         else:
             self.mass_filtered = math.nan
         self._window.append((s.t_s, self.filtered.copy()))
@@ -607,7 +608,7 @@ class SlotManager:
         extra = [(group, mass)] if mass > 0.0 else []
         tau = self.load_torque(extra=extra, without=group)
         used = self.authority_used(tau)
-        best = self.suggest_slot(mass, exclude=group) if mass > 0.0 else self.suggest_slot(exclude=group)
+        best = self.suggest_slot(mass if mass > 0.0 else None, exclude=group)
         problems = []
         if mass > 0.0:
             cap = self.capacity_kg(n)
@@ -677,7 +678,8 @@ class SlotManager:
         tau = self.load_torque(without=group)
         used = self.authority_used(tau)
         mass = s.known_mass_kg()
-        where = f"slot {slot}" if len(group) == 1 else f"slots {group[0]} and {group[1]} (one shared load)"
+        where = (f"slot {slot}" if len(group) == 1
+                 else f"slots {group[0]} and {group[1]} (one shared load)")
         forced = ""
         if used > self.p.max_vane_authority_fraction + 1e-12:
             axis = "roll" if abs(tau[0]) >= abs(tau[1]) else "pitch"
@@ -752,7 +754,8 @@ class SlotManager:
                             f"for {now_s - s.mismatch_since_s:.1f} s although it is commanded ON")
                 changed = True
             if not s.on and math.isfinite(s.mismatch_since_s) and s.number not in self.warnings \
-                    and now_s - s.mismatch_since_s >= self.p.board_confirm_timeout_s and self.board_link_up:
+                    and now_s - s.mismatch_since_s >= self.p.board_confirm_timeout_s \
+                    and self.board_link_up:
                 self.warnings[s.number] = (f"slot {s.number}: released, but the board still reports "
                                            "the magnet ON")
                 self._event(Level.WARN, self.warnings[s.number])
@@ -873,7 +876,8 @@ class SlotManager:
             s.fault = False
             s.mismatch_since_s = math.nan
             if on and detail is not None and detail.on:
-                s.declared_mass_kg = detail.declared_mass_kg if detail.declared_mass_kg > 0 else math.nan
+                s.declared_mass_kg = (detail.declared_mass_kg if detail.declared_mass_kg > 0
+                                      else math.nan)
                 s.estimated_mass_kg = detail.estimated_mass_kg
                 try:
                     s.load = LoadStatus(int(detail.load))
@@ -1016,7 +1020,7 @@ class SlotManager:
             self._refine = (group, None, step.t_s)  # the level before is filled in by on_eso
             where = f"slot {group[0]}" if len(group) == 1 else f"slots {group[0]} and {group[1]}"
             text = (f"load attached on {where}: ESO sees {_grams(m)} at azimuth "
-                    f"{math.degrees(az):.0f} deg")
+                    f"{round(math.degrees(az)) % 360} deg")
             s = self.slot(group[0])
             level = Level.OK
             if s.declared_mass_kg > 0:
@@ -1044,8 +1048,8 @@ class SlotManager:
             return True
         self._event(Level.WARN if m_eq > 2 * self.p.detect_mass_kg else Level.OK,
                     f"unexplained disturbance step of {mag:.3f} N m (like {_grams(m_eq)} at "
-                    f"azimuth {math.degrees(az):.0f} deg, nearest slot {nearest}, not magnetised "
-                    "or not matching a held load)")
+                    f"azimuth {round(math.degrees(az)) % 360} deg, nearest slot {nearest}, not "
+                    "magnetised or not matching a held load)")
         return True
 
     # ---- outputs ----------------------------------------------------------------------------
@@ -1123,10 +1127,13 @@ def save_state(path: Path, records: Sequence[SlotRecord], wall_time_s: float) ->
     """Write the slot records atomically (temp file + fsync + rename): a crash leaves either the
     old or the new file, never a torn one."""
     path.parent.mkdir(parents=True, exist_ok=True)
+    def num(v: float) -> float | None:
+        return float(v) if math.isfinite(v) else None
+
     doc = {"version": STATE_FILE_VERSION, "written_unix_s": wall_time_s,
            "slots": [{"slot": r.slot, "on": r.on, "load": int(r.load),
-                      "declared_mass_kg": None if not math.isfinite(r.declared_mass_kg) else r.declared_mass_kg,
-                      "estimated_mass_kg": None if not math.isfinite(r.estimated_mass_kg) else r.estimated_mass_kg,
+                      "declared_mass_kg": num(r.declared_mass_kg),
+                      "estimated_mass_kg": num(r.estimated_mass_kg),
                       "paired_slot": r.paired_slot} for r in records]}
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=str(path.parent))
     try:
@@ -1158,12 +1165,16 @@ def load_state(path: Path, wall_time_s: float, max_age_s: float, count: int) -> 
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise StateFileError(f"{path} is not valid JSON ({exc.msg} at char {exc.pos}); ignored") from exc
+        raise StateFileError(
+            f"{path} is not valid JSON ({exc.msg} at char {exc.pos}); ignored") from exc
     if not isinstance(doc, Mapping) or doc.get("version") != STATE_FILE_VERSION:
         raise StateFileError(f"{path}: expected a version {STATE_FILE_VERSION} slot state; ignored")
     age = wall_time_s - float(doc.get("written_unix_s", -math.inf))
     if not age <= max_age_s:
         raise StateFileError(f"{path} is {age:.0f} s old (limit {max_age_s:.0f} s); ignored")
+    def num(v: Any) -> float:
+        return math.nan if v is None else float(v)
+
     out = []
     try:
         for e in doc["slots"]:
@@ -1172,8 +1183,8 @@ def load_state(path: Path, wall_time_s: float, max_age_s: float, count: int) -> 
                 raise StateFileError(f"{path}: slot {k} out of range 1..{count}; ignored")
             out.append(SlotRecord(
                 slot=k, on=bool(e["on"]), load=int(e.get("load", 0)),
-                declared_mass_kg=math.nan if e.get("declared_mass_kg") is None else float(e["declared_mass_kg"]),
-                estimated_mass_kg=math.nan if e.get("estimated_mass_kg") is None else float(e["estimated_mass_kg"]),
+                declared_mass_kg=num(e.get("declared_mass_kg")),
+                estimated_mass_kg=num(e.get("estimated_mass_kg")),
                 paired_slot=int(e.get("paired_slot") or 0)))
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, StateFileError):
