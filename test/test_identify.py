@@ -242,3 +242,18 @@ def test_settle_window_drops_transients(base_log):
     # 0.3 s after every command change at 100 Hz = 30 samples each
     assert res.samples.dropped["settling"] == changes * 30
     assert res.samples.n == base_log.ft_t_s.size - changes * 30
+
+
+def test_truncated_bag_is_an_input_error_and_fits_after_bag_recover(tmp_path, capsys, base_log):
+    from ductopus_ros.core.rosbag2 import recover_bag
+
+    bag = tmp_path / "killed"
+    bench_data.write_bag(base_log, bag, tool.COMMAND_TOPIC, tool.WRENCH_TOPIC)
+    f = next(bag.glob("*.mcap"))
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])     # the recorder was killed
+    assert tool.main([str(bag), "--out", str(tmp_path / "x.yaml")]) == 1
+    assert f"run `bag_recover {bag}` first" in capsys.readouterr().err
+    recover_bag(bag)
+    out = tmp_path / "t1.yaml"
+    assert tool.main([str(bag), "--tests", "1", "--out", str(out)]) == 0   # Test 1 survived
+    assert load_vehicle(out).vane.c_m_delta == pytest.approx(PRIOR.vane.c_m_delta, rel=0.02)
