@@ -25,15 +25,19 @@ from __future__ import annotations
 
 import select
 import socket
+import struct
 import time
 from dataclasses import dataclass, field
 from typing import Callable
 
 from . import natnet as N
 
-#: Linux: ask the kernel for the count of datagrams it dropped on a full receive buffer.
+#: Linux: ask the kernel for the count of datagrams it dropped on a full receive buffer, and
+#: for each datagram's arrival time (CLOCK_REALTIME, the clock of time.time()).
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
-_CMSG_SPACE = socket.CMSG_SPACE(4) if hasattr(socket, "CMSG_SPACE") else 0
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@qq")
+_CMSG_SPACE = (socket.CMSG_SPACE(4) + socket.CMSG_SPACE(16)) if hasattr(socket, "CMSG_SPACE") else 0
 
 
 @dataclass(frozen=True)
@@ -121,6 +125,8 @@ class NatNetClient:
         self._next_echo = 0.0
         self._want_models = True
         self._drops: dict[int, int] = {}
+        # kernel arrival stamps are on CLOCK_REALTIME: only usable with the time.time() clock
+        self._kernel_stamps = clock is time.time
         try:
             self._cmd.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, config.socket_buffer_bytes)
             self._watch_drops(self._cmd)
@@ -132,23 +138,35 @@ class NatNetClient:
         self._sockets: list[socket.socket] = [self._cmd]
 
     def _watch_drops(self, s: socket.socket) -> None:
+        """Kernel drop counts and arrival stamps as ancillary data (Linux; skipped elsewhere)."""
         try:
             s.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
-        except OSError:
+            if self._kernel_stamps:
+                s.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        except (OSError, AttributeError):
             return
         self._drops[s.fileno()] = 0
 
-    def _recv(self, s: socket.socket) -> tuple[bytes, tuple[str, int]]:
-        if s.fileno() not in self._drops:
-            return s.recvfrom(65535)
+    def _recv(self, s: socket.socket) -> tuple[bytes, tuple[str, int], float]:
+        """One datagram, its sender and its arrival time: the kernel's stamp when available
+        (so time spent queued before this thread ran counts as latency), else now."""
+        fd = s.fileno()
+        if fd not in self._drops:
+            data, addr = s.recvfrom(65535)
+            return data, addr, self._clock()
         data, anc, _flags, addr = s.recvmsg(65535, _CMSG_SPACE)
+        t = None
         for level, typ, payload in anc:
-            if level == socket.SOL_SOCKET and typ == SO_RXQ_OVFL and len(payload) >= 4:
+            if level != socket.SOL_SOCKET:
+                continue
+            if typ == SO_RXQ_OVFL and len(payload) >= 4:
                 total = int.from_bytes(payload[:4], "little")
-                fd = s.fileno()
                 self.stats.kernel_drops += (total - self._drops[fd]) & 0xFFFFFFFF
                 self._drops[fd] = total
-        return data, addr
+            elif typ == SO_TIMESTAMPNS and len(payload) >= 16:
+                sec, nsec = _TIMESPEC.unpack_from(payload)
+                t = sec + nsec * 1e-9
+        return data, addr, (t if t is not None else self._clock())
 
     # --- state --------------------------------------------------------------------------
     @property
@@ -232,13 +250,13 @@ class NatNetClient:
         for s in readable:
             while True:
                 try:
-                    data, addr = self._recv(s)
+                    data, addr, t_rx = self._recv(s)
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:
                     self.stats.socket_errors += 1
                     break
-                got = self.handle_datagram(data, addr, self._clock())
+                got = self.handle_datagram(data, addr, t_rx)
                 if got is not None:
                     if on_frame is not None:
                         on_frame(got)

@@ -267,7 +267,8 @@ class MotiveServer:
                     quat_xyzw: Sequence[float], tracking_valid: bool, mean_error_m: float = 0.0,
                     mid_exposure_ticks: int | None = None, data_received_ticks: int | None = None,
                     transmit_ticks: int | None = None, models_changed: bool = False,
-                    rigid_body_id: int | None = None) -> N.FrameOfData:
+                    rigid_body_id: int | None = None,
+                    exposure_delay_s: float = 0.0) -> N.FrameOfData:
         """The frame Motive would stream for one rigid body at this pose (with its labelled
         markers, as Motive's default streaming settings send them)."""
         rb_id = next(iter(self.rigid_bodies.values())) if rigid_body_id is None else rigid_body_id
@@ -276,8 +277,11 @@ class MotiveServer:
         now_ticks = self.ticks_now()
         t_tx = now_ticks if transmit_ticks is None else int(transmit_ticks)
         t_rx = t_tx if data_received_ticks is None else int(data_received_ticks)
-        t_mid = self._capture_ticks(float(timestamp_s), t_rx) if mid_exposure_ticks is None \
-            else int(mid_exposure_ticks)
+        if mid_exposure_ticks is None:
+            t_mid = self._capture_ticks(float(timestamp_s), t_rx)
+            t_mid = max(0, t_mid - int(round(max(0.0, exposure_delay_s) * self.clock_frequency_hz)))
+        else:
+            t_mid = int(mid_exposure_ticks)
         params = N.FRAME_MODELS_CHANGED if (models_changed or self._models_changed_pending) else 0
         self._models_changed_pending = False
         rb = N.RigidBody(rb_id, pos, quat, float(mean_error_m),
@@ -299,17 +303,18 @@ class MotiveServer:
     def send_frame(self, frame_number: int, timestamp_s: float, position_m: Sequence[float],
                    quat_xyzw: Sequence[float], tracking_valid: bool, mean_error_m: float = 0.0,
                    mid_exposure_ticks: int | None = None, data_received_ticks: int | None = None,
-                   transmit_ticks: int | None = None, models_changed: bool = False) -> int:
+                   transmit_ticks: int | None = None, models_changed: bool = False,
+                   exposure_delay_s: float = 0.0) -> int:
         """Stream one frame (Motive coordinates); returns the number of datagrams sent.
 
         Transmit and data-received ticks default to this server's clock now; mid-exposure ticks
         default to the clock of ``timestamp_s`` (steps between frames as the timestamps say,
-        anchored to now); pass ``mid_exposure_ticks`` (e.g. ``ticks_at(t_capture)``) to emulate
-        Motive's exposure-to-transmit delay explicitly.
+        anchored to now) minus ``exposure_delay_s`` (Motive's exposure-to-transmit delay, ~5 ms
+        in the real capture); or pass ``mid_exposure_ticks`` (e.g. ``ticks_at(t_capture)``).
         """
         frame = self.build_frame(frame_number, timestamp_s, position_m, quat_xyzw, tracking_valid,
                                  mean_error_m, mid_exposure_ticks, data_received_ticks,
-                                 transmit_ticks, models_changed)
+                                 transmit_ticks, models_changed, None, exposure_delay_s)
         packet = N.encode(frame, self.version)
         self._last_frame = packet
         self.stats.frames_sent += 1
