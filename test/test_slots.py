@@ -82,6 +82,8 @@ def test_symmetric_loads_pass_where_the_same_total_on_one_side_is_refused():
     pair = make()
     r1 = pair.request(1, MAGNETISE, 0.100, paired_slot=2)
     assert not r1.success and "0.147 N m of pitch torque, 122 %" in r1.message
+    # every free pair is as bad on an empty vehicle (midpoints at 22.5 + k 45 deg): the first wins
+    assert r1.suggested_slot == 3 and "slots 3 and 4 balance best (122 % after)" in r1.message
     forced = make(max_vane_authority_fraction=1.0)
     assert forced.request(1, MAGNETISE, 0.100, paired_slot=2, force=True).success
     r2 = forced.request(5, MAGNETISE, 0.100, paired_slot=6)
@@ -326,6 +328,24 @@ def test_requested_release_is_confirmed_not_reported_as_a_drop():
     assert m.slot(5).load == S.LoadStatus.NONE
     assert "ESO confirms the released 35.0 g load left slot 5" in m.last_event
     assert not m.warnings
+
+
+def test_undeclared_load_above_capacity_or_balance_is_warned_about():
+    m = make()
+    m.request(3, MAGNETISE, 0.0)
+    sig = EsoSignal(seed=10)
+    sig.run(m, 1.5)
+    sig.add(0.075, (3,))  # a person hangs 75 g on one magnet (the sim would drop it; here: seen)
+    sig.run(m, 3.0)
+    events = [e for e in m.drain_events() if "load attached on slot 3" in e.text]
+    assert events and events[-1].level == S.Level.WARN
+    assert "ABOVE the 60.0 g hold capacity" in events[-1].text
+    assert "% of the vane authority (limit 80 %)" in events[-1].text
+    # The known mass is now above the hold-duty capacity: the magnet stays at pull-in duty.
+    assert m.duty(m.slot(3), sig.t) == m.p.pull_in_duty
+    summary = m.slot_summary(sig.t)
+    assert summary["slot3"].startswith("HOLD, ATTACHED, duty 1.00, estimated 7")
+    assert summary["slot1"] == "OFF, NONE, duty 0.00"
 
 
 def test_step_on_a_slot_that_is_not_magnetised_is_not_attributed():

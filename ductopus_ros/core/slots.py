@@ -502,6 +502,21 @@ class SlotManager:
                 best, best_used = k, used
         return best
 
+    def suggest_pair(self, mass_kg: float, exclude: Iterable[int] = ()) -> tuple[int, int] | None:
+        """Free adjacent pair (lower, upper) after which the worst-axis load torque is smallest."""
+        skip = set(exclude)
+        free = [k for k in self.free_slots() if k not in skip]
+        best, best_used = None, math.inf
+        for a in free:
+            b = a % self.count + 1
+            if b not in free or b == a:
+                continue
+            group = tuple(sorted((a, b)))
+            used = self.authority_used(self.load_torque(extra=[(group, mass_kg)]))
+            if used < best_used - 1e-12:
+                best, best_used = (a, b), used
+        return best
+
     # ---- magnet drive -----------------------------------------------------------------------
 
     def phase(self, s: Slot, now_s: float) -> MagnetPhase:
@@ -631,7 +646,14 @@ class SlotManager:
                 need = max(abs(tau[0]), abs(tau[1]))
                 over = need - self.torque_limit_n_m
                 hint = ""
-                if best and best not in group:
+                pair = self.suggest_pair(mass, exclude=group) if n == 2 else None
+                if pair:
+                    best = pair[0]
+                    after = self.authority_used(self.load_torque(
+                        extra=[(tuple(sorted(pair)), mass)]))
+                    hint = (f"; slots {pair[0]} and {pair[1]} balance best ({after * 100:.0f} % "
+                            "after)")
+                elif best and best not in group and n == 1:
                     after = self.authority_used(self.load_torque(extra=[((best,), mass)]))
                     hint = f"; slot {best} balances best ({after * 100:.0f} % after)"
                 problems.append(
@@ -1030,6 +1052,16 @@ class SlotManager:
                     text += ": estimate and declaration disagree"
             if math.isfinite(dm):
                 text += f"; altitude ESO mass change {_grams(dm)}"
+            cap = self.capacity_kg(len(group))
+            if m > cap:
+                level = Level.WARN
+                text += f"; ABOVE the {_grams(cap)} hold capacity by {_grams(m - cap)}"
+            if not s.declared_mass_kg > 0:
+                used = self.authority_used(self.load_torque())
+                if used > self.p.max_vane_authority_fraction:
+                    level = Level.WARN
+                    text += (f"; the loads now use {used * 100:.0f} % of the vane authority (limit "
+                             f"{self.p.max_vane_authority_fraction * 100:.0f} %)")
             self._event(level, text)
             return True
         if best_drop:
@@ -1082,6 +1114,22 @@ class SlotManager:
             vane_authority_used=self.authority_used(tau), suggested_slot=self.suggest_slot(),
             estimated_disturbance_mass_kg=self.estimated_disturbance_mass_kg(),
             last_event=self.last_event)
+
+    def slot_summary(self, now_s: float) -> dict[str, str]:
+        """One plain-text line per slot for /diagnostics."""
+        out = {}
+        for s in self.slots:
+            parts = [self.phase(s, now_s).name, s.load.name, f"duty {self.duty(s, now_s):.2f}"]
+            if s.declared_mass_kg > 0:
+                parts.append(f"declared {_grams(s.declared_mass_kg)}")
+            if math.isfinite(s.estimated_mass_kg):
+                parts.append(f"estimated {_grams(s.estimated_mass_kg)}")
+            if s.paired_slot:
+                parts.append(f"paired with {s.paired_slot}")
+            if not s.known:
+                parts.append("unknown")
+            out[f"slot{s.number}"] = ", ".join(parts)
+        return out
 
     def records(self) -> list[SlotRecord]:
         return [SlotRecord(s.number, s.on, int(s.load), s.declared_mass_kg, s.estimated_mass_kg,

@@ -297,6 +297,7 @@ class SlotManagerNode(Node):
             "state_file": self.state_file or "disabled",
             "state_file_errors": self._file_errors,
             "last_event": v.last_event,
+            **self.core.slot_summary(self._now()),
         }
         node_util.publish_diagnostics(self, self.pub_diag, [
             node_util.diagnostic_status(self, int(level), text, values)])
