@@ -16,7 +16,6 @@ from ductopus_interfaces.msg import (ActuatorCommand, AttitudeSetpoint, Attitude
 from ductopus_interfaces.srv import AttachLoad
 from ductopus_ros import names
 from ductopus_ros.core import frames as F
-from ductopus_ros.core.natnet_client import NatNetClient, NatNetClientConfig
 from ductopus_ros.core.params import VehicleParams
 from harness import NodeProcess, wait_until
 
@@ -134,6 +133,7 @@ def test_mocap_pose_and_natnet_frames_decode_to_the_simulated_pose(peer, procs, 
     assert t.source == AttitudeState.SOURCE_SIM_TRUTH and t.yaw == pytest.approx(0.4, abs=1e-9)
 
     # NatNet side: connect as a Motive client would, decode frames, convert Y-up -> NED
+    from ductopus_ros.core.natnet_client import NatNetClient, NatNetClientConfig
     client = NatNetClient(NatNetClientConfig(command_port=port, rigid_body_name="ductopus"))
     frames = []
     try:
@@ -202,5 +202,59 @@ def test_closed_loop_hover_through_ros_in_lockstep_for_10s(peer, procs):
 
     r = attach(peer, [3], 0.025)
     assert not r.success and "slot 3 is not magnetised" in r.message
+    for node in procs[::-1]:
+        node.stop_clean()
+
+
+def _free_udp_port() -> int:
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_sim_as_mavlink_flight_board_flies_and_switches_magnets_for_the_bridge(peer, procs):
+    """board.mode mavlink: the sim is the flight board behind mavlink_bridge — actuator targets
+    and magnet commands cross a real MAVLink 2 link, telemetry comes back as board/status."""
+    from ductopus_interfaces.msg import EsoState
+
+    port = _free_udp_port()
+    start(procs, peer, "sim", {"board.mode": "mavlink",
+                               "board.connection": f"udpin:127.0.0.1:{port}"})
+    start(procs, peer, "mavlink_bridge", {"link.connection": f"udpout:127.0.0.1:{port}"})
+    truth = peer.collect(AttitudeState, names.SIM_TRUE_STATE, names.QOS_STREAM)
+    loads = peer.collect(SlotArray, names.SIM_LOADS, names.QOS_LATCHED)
+    status = peer.collect(BoardStatus, names.BOARD_STATUS, names.TOPIC_QOS[names.BOARD_STATUS])
+    status.wait_for(lambda m: m.link_up, timeout=15, what="bridge sees the sim's board")
+
+    eso_pub = peer.publisher(EsoState, names.ESO, names.QOS_STREAM)
+    cmd_pub = peer.publisher(ActuatorCommand, names.ACTUATORS, names.QOS_STREAM)
+    w = math.sqrt(1.3 * V.hover_thrust_n / (V.rotor.c_tz[0] + V.rotor.c_tz[1]))
+    eso = EsoState()
+    eso.mode = EsoState.MODE_DISARMED
+    wait_until(lambda: eso_pub.get_subscription_count() > 0, 10, what="bridge subscribed")
+    for _ in range(10):                    # the bridge arms the board on DISARMED -> ARMED
+        eso_pub.publish(eso)
+        time.sleep(0.02)                   # publish pacing, not a wait for a condition
+    eso.mode = EsoState.MODE_ARMED
+    cmd = ActuatorCommand()
+    cmd.rotor_speed = [w, w]
+    cmd.armed = True
+
+    def climbing() -> bool:
+        eso_pub.publish(eso)
+        cmd_pub.publish(cmd)
+        last = truth.last()
+        return last is not None and -last.position.z > 0.4
+    wait_until(climbing, 20, 0.02, what="the sim to take off on MAVLink actuator targets")
+    assert status.wait_for(lambda m: m.armed, what="board reports armed").link_up
+
+    magnets(peer, [1, 0, 0, 0, 0, 0, 0, 0])
+    loads.wait_for(lambda m: m.slots[0].magnet == SlotState.MAGNET_HOLD, timeout=15,
+                   what="slot 1 magnetised over MAVLink")
+    status.wait_for(lambda m: abs(m.magnet_duty_reported[0] - 1.0) < 0.01, timeout=10,
+                    what="magnet duty reported back in SERVO_OUTPUT_RAW")
+    r = attach(peer, [1], 0.025)
+    assert r.success, r.message
     for node in procs[::-1]:
         node.stop_clean()

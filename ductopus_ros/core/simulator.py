@@ -588,10 +588,12 @@ class CoreClosedLoop:
             log: bool = True) -> ClosedLoopLog | None:
         """Fly ``duration_s`` with a constant ``setpoint`` (controller.Setpoint)."""
         sim, ctl, alloc = self.sim, self.controller, self.allocator
-        n = int(round(duration_s / sim.dt_s))
+        dt = sim.dt_s
+        k_end = sim._k + int(round(duration_s / dt))
         rows: list[tuple] = []
         mocap = sim.mocap
-        for _ in range(n):
+        latency = sim.config.mocap.latency_s
+        while sim._k < k_end:
             t = sim.time()
             measurements = []
             if self.use_truth:
@@ -624,7 +626,15 @@ class CoreClosedLoop:
                     p, _ = sim._reference_pose()
                     rows.append((t, roll, pitch, yaw, p, out.thrust_n, tuple(out.torque_frd),
                                  out.mode))
-            sim.advance(1)
+            # advance to the next event in one call: a control tick, a frame's arrival, or the
+            # earliest arrival of a frame captured meanwhile (same result as single steps)
+            event = self._next_tick
+            if not self.use_truth:
+                if mocap.pending:
+                    event = min(event, min(f.arrival_time_s for f in mocap._queue))
+                event = min(event, mocap.next_capture_s + latency)
+            n = max(1, math.ceil((event - t) / dt - 1e-9))
+            sim.advance(min(n, k_end - sim._k))
         if not log:
             return None
         if not rows:
