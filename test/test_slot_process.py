@@ -117,7 +117,26 @@ def test_services_answer_with_reasons_and_state_is_latched(peer, procs, tmp_path
     ra = peer.call(Trigger, names.SLOT_RELEASE_ALL, Trigger.Request())
     assert ra.success and "released slots 1, 5" in ra.message
     late_mag.wait_for(lambda m: sum(m.duty) == 0.0, 5.0, "all duties zero")
+    # Run-time parameters: a bad value is rejected with the reason, a good one applies.
+    bad = set_params(peer, max_vane_authority_fraction=1.5)
+    assert not bad.successful and "max_vane_authority_fraction = 1.5" in bad.reason
+    good = set_params(peer, hold_duty=0.5)
+    assert good.successful, good.reason
+    st = late_state.wait_for(lambda m: abs(slot(m, 1).capacity - 0.030) < 0.001, 5.0,
+                             "capacity at half hold duty")
+    r = set_slot(peer, 1, mass=0.040)
+    assert not r.success and "slot 1 holds at most 30.0 g (one magnet at 50 % hold duty)" in r.message
     sm.stop_clean()
+
+
+def set_params(peer, **values):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    req = SetParameters.Request(parameters=[
+        Parameter(name=k, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v))
+        for k, v in values.items()])
+    return peer.call(SetParameters, "/slot_manager/set_parameters", req).results[0]
 
 
 def test_kill9_and_restart_adopts_from_the_board_and_never_releases(peer, procs, tmp_path):
