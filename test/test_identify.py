@@ -257,3 +257,16 @@ def test_truncated_bag_is_an_input_error_and_fits_after_bag_recover(tmp_path, ca
     out = tmp_path / "t1.yaml"
     assert tool.main([str(bag), "--tests", "1", "--out", str(out)]) == 0   # Test 1 survived
     assert load_vehicle(out).vane.c_m_delta == pytest.approx(PRIOR.vane.c_m_delta, rel=0.02)
+
+
+def test_command_jitter_is_not_a_change_but_a_ramp_makes_change_points():
+    from ductopus_ros.core.identify import command_change_points
+
+    rng = np.random.default_rng(2)
+    n = 200
+    w = np.full((n, 2), 900.0) + rng.normal(0.0, 0.3, (n, 2))     # republished with jitter
+    d = np.zeros((n, 4))
+    assert np.all(command_change_points(w, d, IdentifyOptions()) == 0)
+    w[:, 0] = np.linspace(300.0, 500.0, n)                         # 1 rad/s per command
+    pts = np.unique(command_change_points(w, d, IdentifyOptions()))
+    assert 90 <= pts.size <= 110                                   # a change every ~2 rad/s

@@ -294,3 +294,16 @@ def test_actuators_reporting_disarmed_makes_the_yaw_reference_follow_again():
     t.on_feedback(VehicleFeedback(-0.5, 0.0, True, 0.22))
     out, _ = t.step(0.22)
     assert out.yaw_rad == pytest.approx(-0.5) and not t.armed
+
+
+def test_pilot_back_after_altitude_hold_failsafe_gets_direct_thrust_again():
+    t = make(lost_thrust_policy="altitude_hold")
+    t.on_feedback(VehicleFeedback(0.0, 1.5, True, 0.0))
+    t.on_joy(*joy(throttle=0.0), now_s=0.0)
+    t.step(0.0)
+    t.on_feedback(VehicleFeedback(0.0, 1.5, True, 0.55))
+    out, _ = t.step(0.6)
+    assert out.pilot_lost and out.altitude_hold
+    t.on_joy(*joy(throttle=0.0), now_s=1.0)
+    out, _ = t.step(1.02)
+    assert not out.pilot_lost and not out.altitude_hold and out.thrust_n == pytest.approx(15.6)

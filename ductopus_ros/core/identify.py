@@ -75,6 +75,10 @@ class IdentifyOptions:
     mount_offset_m: tuple[float, ...] = spec(
         (0.0, 0.0, 0.0), "m", "body wrench reference point in the sensor frame (lever arm)",
         length=3)
+    change_tol_rad_s: float = spec(2.0, "rad/s", "a rotor speed command moving more than this "
+                                   "is a command change (starts a settle window)", lo=0.0)
+    change_tol_vane: float = spec(0.2, "unit", "a vane command moving more than this is a "
+                                  "command change", lo=0.0)
     confidence: float = spec(0.95, "1", "confidence level of the intervals", lo=0.5, hi=0.9999)
     outlier_threshold: float = spec(6.0, "sigma", "residual beyond this many robust sigmas = "
                                     "outlier", lo=2.0)
@@ -283,6 +287,23 @@ def _unit_checks(log: BenchLog, opts: IdentifyOptions, findings: list[Finding]) 
                                 "sensor? Rescale with --force-scale 1000 if the log is in kN."))
 
 
+def command_change_points(w: np.ndarray, d: np.ndarray, opts: IdentifyOptions) -> np.ndarray:
+    """For each command, the index of the last command *change* at or before it.
+
+    A change is a rotor speed more than ``change_tol_rad_s`` or a vane angle more than
+    ``change_tol_vane`` away from the command at the previous change, so republished or jittering
+    commands are not changes and a slow ramp makes a change point every tolerance step.
+    """
+    out = np.zeros(w.shape[0], dtype=np.int64)
+    ref = 0
+    for i in range(1, w.shape[0]):
+        if (np.any(np.abs(w[i] - w[ref]) > opts.change_tol_rad_s)
+                or np.any(np.abs(d[i] - d[ref]) > opts.change_tol_vane)):
+            ref = i
+        out[i] = ref
+    return out
+
+
 def prepare(log: BenchLog, opts: IdentifyOptions) -> tuple[Samples | None, list[Finding]]:
     """Clean, align and transform a log; (None, findings) when it is unusable."""
     findings: list[Finding] = []
@@ -324,10 +345,7 @@ def prepare(log: BenchLog, opts: IdentifyOptions) -> tuple[Samples | None, list[
     ft_t, f_s, tau_s = log.ft_t_s[os_], log.force_n[os_], log.torque_n_m[os_]
     idx = np.searchsorted(cmd_t, ft_t, side="right") - 1
     before = int(np.count_nonzero(idx < 0))
-    cmd = np.column_stack([cmd_w, cmd_d])
-    changed = np.ones(cmd_t.size, dtype=bool)
-    changed[1:] = np.any(np.abs(np.diff(cmd, axis=0)) > 1e-9 * (1.0 + np.abs(cmd[1:])), axis=1)
-    change_idx = np.maximum.accumulate(np.where(changed, np.arange(cmd_t.size), 0))
+    change_idx = command_change_points(cmd_w, cmd_d, opts)
     keep = idx >= 0
     idx_k = np.where(keep, idx, 0)
     since = ft_t - cmd_t[change_idx[idx_k]]

@@ -266,7 +266,7 @@ class Teleop:
         self._yaw_ref_initialised = False
         self._altitude_hold = params.altitude_hold
         self._altitude_ref = 0.0
-        self._altitude_captured = False
+        self._altitude_hold_by_failsafe = False
         self._last_thrust = params.thrust_min_n
         self._last_tick_s: float | None = None
         self._feedback: VehicleFeedback | None = None
@@ -353,6 +353,10 @@ class Teleop:
         st.throttle = apply_expo(apply_deadband(raw_t, p.throttle_deadband), p.expo_throttle)
         self._last_joy_s = now_s
         if self.state is not PilotState.ACTIVE:
+            if self._altitude_hold_by_failsafe:
+                # The pilot is back: his throttle stick means what it meant before the loss.
+                self._altitude_hold = False
+                self._altitude_hold_by_failsafe = False
             self.state = PilotState.ACTIVE
         return self._edges(switches, now_s)
 
@@ -394,6 +398,7 @@ class Teleop:
         return actions
 
     def _toggle_altitude_hold(self, now_s: float) -> None:
+        self._altitude_hold_by_failsafe = False
         if self._altitude_hold:
             self._altitude_hold = False
             self._last_thrust = self.p.thrust_hover_n
@@ -404,7 +409,6 @@ class Teleop:
             return
         self._altitude_hold = True
         self._altitude_ref = min(max(fb.altitude_m, self.p.altitude_min_m), self.p.altitude_max_m)
-        self._altitude_captured = True
 
     @property
     def altitude_hold(self) -> bool:
@@ -460,6 +464,7 @@ class Teleop:
             fb = self._fresh_feedback(now_s)
             if fb is not None:
                 self._altitude_hold = True
+                self._altitude_hold_by_failsafe = True
                 self._altitude_ref = min(max(fb.altitude_m, self.p.altitude_min_m),
                                          self.p.altitude_max_m)
         if self.p.lost_thrust_policy == "hover":
