@@ -45,7 +45,7 @@
         rc_center_us: 1500.0       # [us] centred stick
         rc_half_range_us: 500.0    # [us] centre to full stick
         button_threshold_us: 1700.0  # [us] switch at or above = pressed
-    poll_rate_hz: 200.0            # [Hz] read incoming frames, run link timers
+    poll_rate_hz: 100.0            # [Hz] link timers run at least this often (frames are read on arrival)
     status_rate_hz: 10.0           # [Hz] board/status
     diagnostics_rate_hz: 1.0       # [Hz] /diagnostics
     forward_mocap: true            # mocap/pose -> ATT_POS_MOCAP

@@ -235,9 +235,8 @@ def test_actuator_frame_is_applied_only_armed_and_watchdog_stops_rotors_keeps_ma
         np.testing.assert_allclose(inp.vane_angle, [10.0, -10.0, 5.0, -5.0], rtol=1e-6)
         assert inp.actuator_time_usec == 456
         # stop sending actuator targets: the board watchdog trips after 0.2 s
-        t_last = time.monotonic()
         inp = loop.until(lambda: board.inputs().watchdog_tripped and board.inputs(), what="watchdog")
-        assert 0.2 <= time.monotonic() - t_last < 0.35
+        assert 0.2 < board.tripped_at_s - board.last_target_s < 0.25  # timeout + one loop step
         np.testing.assert_array_equal(inp.rotor_speed_rad_s, [0.0, 0.0])
         assert not inp.armed
         np.testing.assert_allclose(inp.magnet_duty, [1.0, 0, 0, 0, 0, 0, 0, 0.5])
@@ -482,3 +481,51 @@ def test_tcp_transport_reopens_after_the_board_side_goes_away_and_comes_back():
     finally:
         server.close()
         link.close()
+
+
+def test_serial_device_that_disappears_is_reopened_when_it_comes_back(tmp_path):
+    """A pty stands in for the USB serial port; the device path is a symlink we pull and replace."""
+    import pty
+
+    dev = tmp_path / "ttyBOARD"
+
+    def plug():
+        master, slave = pty.openpty()
+        if dev.is_symlink():
+            dev.unlink()
+        dev.symlink_to(os.ttyname(slave))
+        os.set_blocking(master, False)
+        return master, slave
+
+    master, slave = plug()
+    link = MavlinkLink(LinkParams(connection=str(dev), baud=115200, reconnect_period_s=0.05))
+    loop = Loop(None, link)
+    try:
+        loop.until(lambda: link.is_open, what="serial open")
+        loop.until(lambda: _read_fd(master).startswith(b"\xfd"), what="heartbeat on the wire")
+        # unplug: the pty goes away and the device path disappears
+        os.close(master)
+        os.close(slave)
+        dev.unlink()
+        loop.until(lambda: not link.is_open, what="serial failure detected")
+        for _ in range(5):
+            loop.step()  # reopen attempts fail while the device is absent
+        assert not link.is_open
+        master, slave = plug()
+        loop.until(lambda: link.is_open, what="reopened")
+        loop.until(lambda: _read_fd(master).startswith(b"\xfd"), what="heartbeat after replug")
+        assert link.status(time.monotonic()).reconnects == 1
+    finally:
+        link.close()
+        for fd in (master, slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def _read_fd(fd) -> bytes:
+    try:
+        return os.read(fd, 4096)
+    except (BlockingIOError, OSError):
+        return b""

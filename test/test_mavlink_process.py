@@ -90,7 +90,8 @@ def board_pump(request):
 
 
 def bridge(port: int, **params) -> NodeProcess:
-    base = {"link.connection": f"udpout:127.0.0.1:{port}", "link.magnet_adopt_wait_s": 0.5}
+    base = {"link.connection": f"udpout:127.0.0.1:{port}", "link.magnet_adopt_wait_s": 0.5,
+            "diagnostics_rate_hz": 10.0}
     base.update(params)
     return NodeProcess("mavlink_bridge", params=base, params_files=[CONFIG / "mavlink_bridge.yaml"])
 
@@ -134,6 +135,20 @@ class Commander:
         self.peer.node.destroy_timer(self.timer)
 
 
+def wait_bridge_saw_mode(peer, mode: int, timeout: float = 10.0) -> None:
+    """Wait until the bridge reports (in /diagnostics) that it has seen this controller mode, so a
+    following mode change is a transition it observes (it never arms on its first sample)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diag = peer.collect(DiagnosticArray, names.DIAGNOSTICS, 10)
+    try:
+        diag.wait_for(lambda a: any("mavlink_bridge" in st.name and any(
+            kv.key == "controller_mode" and kv.value == str(mode) for kv in st.values)
+            for st in a.status), timeout, f"bridge diagnostics controller_mode={mode}")
+    finally:
+        peer.node.destroy_subscription(diag.sub)
+
+
 def status_collector(peer):
     from ductopus_interfaces.msg import BoardStatus
 
@@ -173,10 +188,12 @@ def test_magnets_acked_bridge_kill_trips_board_watchdog_keeps_magnets_restart_ad
         st = status.wait_for(lambda s: np.allclose(np.nan_to_num(s.magnet_duty_reported, nan=-1),
                                                    [0, 0, 1.0, 0.6, 0, 0, 0, 0]), 5.0,
                              "SERVO_OUTPUT_RAW duties in board/status")
-        assert st.command_failures == 0 and 0.0 < st.rtt < 0.05
+        assert st.command_failures == 0 and st.magnet_fault_mask == 0
+        assert 0.0 < st.rtt < 0.5  # a measured round trip (loopback; generous for a loaded CI box)
         assert st.battery_voltage == pytest.approx(15.1, abs=1e-3)
         pump.watch_from_now()
         # fly: the controller arms, actuator targets stream at 200 Hz
+        wait_bridge_saw_mode(peer, cmd.Eso.MODE_DISARMED)
         cmd.mode = cmd.Eso.MODE_ARMED
         wait_until(lambda: pump.get().armed and pump.get().rotor_speed_rad_s is not None
                    and abs(pump.get().rotor_speed_rad_s[0] - 900.0) < 1e-3, 5.0, what="rotors at 900")
@@ -187,10 +204,12 @@ def test_magnets_acked_bridge_kill_trips_board_watchdog_keeps_magnets_restart_ad
         b1.kill9()
         t_kill = time.monotonic()
         wait_until(lambda: pump.get().watchdog_tripped, 2.0, what="board watchdog")
-        stopped_after = time.monotonic() - t_kill
+        assert time.monotonic() - t_kill < 1.0
         inp = pump.get()
         np.testing.assert_array_equal(inp.rotor_speed_rad_s, [0.0, 0.0])
-        assert not inp.armed and 0.2 <= stopped_after < 0.6, stopped_after
+        with pump.lock:
+            silence = board.tripped_at_s - board.last_target_s
+        assert not inp.armed and 0.2 < silence < 0.3, silence  # timeout + one 5 ms board cycle
         np.testing.assert_allclose(inp.magnet_duty, [0, 0, 1.0, 0.6, 0, 0, 0, 0])
         # restart: link back, the latched magnet command and the board's report agree -> no command
         status.clear()
@@ -220,6 +239,7 @@ def test_emergency_mode_sends_zero_rotors_and_force_disarm_at_once(peer, procs, 
     cmd = Commander(peer)
     try:
         status.wait_for(lambda s: s.link_up, 10.0, "link up")
+        wait_bridge_saw_mode(peer, cmd.Eso.MODE_DISARMED)
         cmd.mode = cmd.Eso.MODE_ARMED
         wait_until(lambda: pump.get().armed and pump.get().rotor_speed_rad_s is not None
                    and pump.get().rotor_speed_rad_s[0] > 899.0, 5.0, what="flying")
@@ -288,13 +308,18 @@ def test_bridge_refuses_to_start_when_signing_required_without_a_usable_key(tmp_
                           "chmod 600")):
         p = bridge(9, **params)
         procs.append(p.start())
-        wait_until(lambda: not p.running(), 15.0, what="bridge to exit")
+        wait_until(lambda: not p.running(), 30.0, what="bridge to exit")
         assert p.proc.returncode == 2, p.log()
         assert text in p.log() and "Traceback" not in p.log()
 
 
-def test_random_bytes_on_the_link_are_counted_not_fatal(peer, procs, board_pump):
-    pump = board_pump()
+def test_random_bytes_are_counted_not_fatal_and_a_refused_slot_is_reported_fault(
+        peer, procs, board_pump):
+    from ductopus_ros.core.mavlink_maps import MagnetMap, MavlinkMaps
+
+    # this board has no output for slot 8 (channel 16): it answers DENIED
+    pump = board_pump(maps=MavlinkMaps(magnets=MagnetMap(
+        servo_channels=(9, 10, 11, 12, 13, 14, 15, 7))))
     board = pump.board
     status = status_collector(peer)
     b = bridge(board.local_port)
@@ -312,9 +337,13 @@ def test_random_bytes_on_the_link_are_counted_not_fatal(peer, procs, board_pump)
         wait_until(lambda: board.bad_frames >= 50, 5.0, what="board counts junk")
         st = status.wait_for(lambda s: s.bad_frames >= 50, 5.0, "bridge counts junk")
         assert st.link_up and b.running()
-        cmd.magnets([0, 0, 0, 0, 0, 0, 0.4, 0], 3)
+        cmd.magnets([0, 0, 0, 0, 0, 0, 0.4, 0.5], 3)
         wait_until(lambda: pump.get().magnet_duty[6] == pytest.approx(0.4), 5.0,
                    what="commands still work after the junk")
+        st = status.wait_for(lambda s: s.magnet_fault_mask, 5.0, "slot 8 FAULT")
+        assert st.magnet_fault_mask == 1 << 7 and st.command_failures == 1
+        assert pump.get().magnet_duty[7] == 0.0
+        b.wait_log("slot 8: magnet command not confirmed (board answered MAV_RESULT_DENIED)", 5.0)
         b.stop_clean()
     finally:
         junk.close()

@@ -109,6 +109,7 @@ class BoardStandin:
         self.commands_acked = 0
         self.magnet_commands = 0
         self.watchdog_trips = 0
+        self.tripped_at_s: float | None = None  # poll time at which the watchdog last tripped
         self.last_gcs_heartbeat: float | None = None
         self._last_seq: dict[tuple[int, int], int] = {}
         self._next: dict[str, float] = {}
@@ -119,6 +120,11 @@ class BoardStandin:
     def local_port(self) -> int:
         """Local UDP/TCP port (bind ``udpin:127.0.0.1:0`` and hand this port to the bridge)."""
         return self.conn.port.getsockname()[1]
+
+    @property
+    def last_target_s(self) -> float | None:
+        """poll time (now_s) at which the last actuator target was applied."""
+        return self._last_target
 
     def _for_me(self, target_system: int, target_component: int) -> bool:
         return (target_system in (0, self.system_id)
@@ -227,6 +233,7 @@ class BoardStandin:
         if now - ref > self.watchdog_timeout_s:
             self._tripped = True
             self.watchdog_trips += 1
+            self.tripped_at_s = now
             self._disarm()
             self._vane = np.array(self.maps.actuators.vane_trim, dtype=float)
             self.statustext(f"actuator watchdog: no target for {self.watchdog_timeout_s:g} s, "

@@ -707,7 +707,8 @@ class BridgeParams:
 
     link: LinkParams = field(default_factory=LinkParams)
     maps: MavlinkMaps = field(default_factory=MavlinkMaps)
-    poll_rate_hz: float = spec(200.0, "Hz", "how often incoming frames are read and timers run",
+    poll_rate_hz: float = spec(100.0, "Hz", "link timers (heartbeat, ACK timeouts, link loss) run "
+                               "at least this often; frames are read as soon as they arrive",
                                lo=1.0, hi=2000.0)
     status_rate_hz: float = spec(10.0, "Hz", "board/status publish rate", lo=0.1, hi=200.0)
     diagnostics_rate_hz: float = spec(1.0, "Hz", "/diagnostics publish rate", lo=0.1, hi=10.0)

@@ -15,6 +15,8 @@ Thin wiring around :class:`ductopus_ros.core.mavlink_link.MavlinkLink`:
 from __future__ import annotations
 
 import math
+import select
+import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -66,8 +68,12 @@ class MavlinkBridge(Node):
         self._rejected_inputs = 0
         self._last_magnet_seq: int | None = None
         self._pending_adopt = False
-        self.create_timer(1.0 / self.params.poll_rate_hz, self._poll)
-        self.create_timer(1.0 / self.params.status_rate_hz, self._publish_status)
+        # Incoming frames and link timers run in a reader thread that sleeps in select() on the
+        # link's socket, so the executor only serves the subscriptions (lean command path).
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._reader = threading.Thread(target=self._read_loop, name="mavlink_reader", daemon=True)
+        self._reader.start()
         self.create_timer(1.0 / self.params.diagnostics_rate_hz, self._diagnostics)
         self.get_logger().info(
             f"mavlink_bridge: {p.connection} (baud {p.baud}) as {p.system_id}/{p.component_id} -> "
@@ -78,10 +84,11 @@ class MavlinkBridge(Node):
     def _on_actuators(self, msg: ActuatorCommand) -> None:
         now = time.monotonic()
         usec = stamp_to_usec(msg.header.stamp.sec, msg.header.stamp.nanosec) or int(time.time() * 1e6)
-        if not (msg.armed and self._rotors_enabled):
-            self.link.send_zero_rotors(usec, now)
-            return
-        self.link.send_actuators(msg.rotor_speed, msg.vane_angle, usec, now)
+        with self._lock:
+            if not (msg.armed and self._rotors_enabled):
+                self.link.send_zero_rotors(usec, now)
+                return
+            self.link.send_actuators(msg.rotor_speed, msg.vane_angle, usec, now)
 
     def _on_magnets(self, msg: MagnetCommand) -> None:
         duty = list(msg.duty)
@@ -91,7 +98,8 @@ class MavlinkBridge(Node):
                                     "dropped (magnets unchanged)")
             return
         self._last_magnet_seq = msg.sequence
-        self.link.set_magnets(duty, time.monotonic())
+        with self._lock:
+            self.link.set_magnets(duty, time.monotonic())
 
     def _on_pose(self, msg: PoseStamped) -> None:
         p, q = msg.pose.position, msg.pose.orientation
@@ -102,13 +110,18 @@ class MavlinkBridge(Node):
             return
         pos_ned, q_ned = frames.enu_flu_to_ned_frd((p.x, p.y, p.z), (q.w, q.x, q.y, q.z))
         usec = stamp_to_usec(msg.header.stamp.sec, msg.header.stamp.nanosec)
-        self.link.send_mocap(usec, q_ned, pos_ned, time.monotonic())
+        with self._lock:
+            self.link.send_mocap(usec, q_ned, pos_ned, time.monotonic())
 
     def _on_eso(self, msg: EsoState) -> None:
-        mode, was = int(msg.mode), self._mode
-        if mode == was:
+        mode = int(msg.mode)
+        if mode == self._mode:
             return
-        self._mode = mode
+        with self._lock:
+            self._mode_change(mode)
+
+    def _mode_change(self, mode: int) -> None:
+        was, self._mode = self._mode, mode
         now = time.monotonic()
         if mode in _FLYING:
             self._rotors_enabled = True
@@ -138,11 +151,37 @@ class MavlinkBridge(Node):
         self._pending_adopt = True
 
     # --- link -----------------------------------------------------------------------------------
-    def _poll(self) -> None:
-        now = time.monotonic()
-        self._handle_events(self.link.poll(now))
-        if self._pending_adopt and self.link.armed:
-            self._pending_adopt = False  # the board is armed after all: nothing to do
+    def _read_loop(self) -> None:
+        """Reader thread: wait for frames (or the next timer), poll the link, publish status."""
+        next_status = 0.0
+        status_period = 1.0 / self.params.status_rate_hz
+        poll_period = 1.0 / self.params.poll_rate_hz
+        while not self._stop.is_set():
+            conn = self.link.conn
+            port = getattr(conn, "port", None)
+            try:
+                fd = port.fileno() if port is not None else None
+                if fd is not None and fd >= 0:
+                    select.select([fd], [], [], poll_period)
+                else:
+                    self._stop.wait(poll_period)
+            except (OSError, ValueError):
+                self._stop.wait(poll_period)  # the transport is being reopened
+            now = time.monotonic()
+            try:
+                with self._lock:
+                    events = self.link.poll(now)
+                    if self._pending_adopt and self.link.armed:
+                        self._pending_adopt = False  # the board is armed after all
+                self._handle_events(events)
+                if now >= next_status:
+                    next_status = now + status_period
+                    self._publish_status()
+            except Exception as exc:  # never let the reader die silently; the link stays usable
+                if self._stop.is_set():
+                    return
+                self.get_logger().error(f"mavlink reader: {type(exc).__name__}: {exc}",
+                                        throttle_duration_sec=5.0)
 
     def _handle_events(self, events) -> None:
         log = self.get_logger()
@@ -177,7 +216,8 @@ class MavlinkBridge(Node):
         self.pub_joy.publish(msg)
 
     def _publish_status(self) -> None:
-        s = self.link.status(time.monotonic())
+        with self._lock:
+            s = self.link.status(time.monotonic())
         msg = BoardStatus()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.link_up = s.link_up
@@ -198,10 +238,13 @@ class MavlinkBridge(Node):
         msg.board_system_id = s.board_system_id
         duty = list(s.magnet_duty_reported)[:8]
         msg.magnet_duty_reported = duty + [math.nan] * (8 - len(duty))
+        msg.magnet_fault_mask = sum(1 << i for i, st in enumerate(s.magnet_states[:8])
+                                    if st == SLOT_FAULT)
         self.pub_status.publish(msg)
 
     def _diagnostics(self) -> None:
-        s = self.link.status(time.monotonic())
+        with self._lock:
+            s = self.link.status(time.monotonic())
         faults = [i + 1 for i, st in enumerate(s.magnet_states) if st == SLOT_FAULT]
         if not s.transport_open:
             level, text = ERROR, f"transport {self.params.link.connection} closed (reopening)"
@@ -232,7 +275,10 @@ class MavlinkBridge(Node):
     def close(self) -> None:
         """Shutdown: close the transport. Nothing is commanded: the board's watchdog stops the
         rotors when the actuator targets stop, and the magnets stay as they are."""
-        self.link.close()
+        self._stop.set()
+        self._reader.join(2.0)
+        with self._lock:
+            self.link.close()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,0 +1,190 @@
+#!/usr/bin/env python3
+"""Benchmark the MAVLink bridge: command latency and sustained frame rate (issue 7).
+
+Runs the installed ``mavlink_bridge`` as its own process against the board stand-in in this
+process over UDP loopback, publishes ``actuators/command`` (ActuatorCommand, stamped with the
+wall clock at publish) and measures, in the stand-in, the time from that stamp to the moment the
+SET_ACTUATOR_CONTROL_TARGET frame is applied (``time_usec`` carries the stamp).
+
+Prints p50/p99/max latency at 200 Hz and 500 Hz, frames lost, and the highest frame rate the
+bridge sustains when published to as fast as this process can (published vs applied per second).
+
+    source env.sh
+    ROS_DOMAIN_ID=35 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST scripts/bench_mavlink.py [--seconds 5] [--json out.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import select
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "test"))
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np  # noqa: E402
+
+from harness import CONFIG, NodeProcess, RosPeer, wait_until  # noqa: E402
+
+
+class BoardThread:
+    """The stand-in, polled as soon as its socket is readable; records apply latencies."""
+
+    def __init__(self) -> None:
+        from ductopus_ros.core.board_standin import BoardStandin
+
+        self.latencies: list[float] = []
+        self.applied_at: list[float] = []
+        self.record = False
+        self.board = BoardStandin("udpin:127.0.0.1:0", watchdog_timeout_s=1.0,
+                                  on_actuator=self._on_actuator)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _on_actuator(self, time_usec: int, rotor, vane) -> None:
+        if self.record and time_usec > 0:
+            now = time.time()
+            self.latencies.append(now - time_usec * 1e-6)
+            self.applied_at.append(now)
+
+    def _run(self) -> None:
+        sock = self.board.conn.port
+        next_tm = 0.0
+        while not self._stop.is_set():
+            select.select([sock], [], [], 0.005)
+            now = time.monotonic()
+            inp = self.board.poll(now)
+            if now >= next_tm:
+                next_tm = now + 0.01
+                self.board.send_telemetry(now, roll=0, pitch=0, yaw=0, rates_frd=(0, 0, 0),
+                                          battery_voltage=15.0, battery_current=5.0,
+                                          magnet_duty=inp.magnet_duty, armed=inp.armed)
+
+    def reset(self) -> None:
+        self.latencies, self.applied_at = [], []
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(2.0)
+        self.board.close()
+
+
+def publish_at(peer, pub, rate_hz: float, seconds: float) -> int:
+    from ductopus_interfaces.msg import ActuatorCommand
+
+    msg = ActuatorCommand()
+    msg.armed = True
+    msg.rotor_speed = [900.0, 880.0]
+    msg.vane_angle = [1.0, -1.0, 2.0, -2.0]
+    period = 1.0 / rate_hz if rate_hz > 0 else 0.0
+    t_end = time.monotonic() + seconds
+    next_t = time.monotonic()
+    n = 0
+    while time.monotonic() < t_end:
+        t = time.time()
+        msg.header.stamp.sec = int(t)
+        msg.header.stamp.nanosec = int((t - int(t)) * 1e9)
+        n += 1
+        msg.sequence = n
+        pub.publish(msg)
+        if period:
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.monotonic()
+    return n
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=5.0, help="duration of each rate [s]")
+    ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    args = ap.parse_args()
+
+    from ductopus_interfaces.msg import ActuatorCommand, EsoState
+
+    from ductopus_ros import names
+
+    board = BoardThread()
+    peer = RosPeer("bench_mavlink")
+    bridge = NodeProcess("mavlink_bridge", params={
+        "link.connection": f"udpout:127.0.0.1:{board.board.local_port}"},
+        params_files=[CONFIG / "mavlink_bridge.yaml"])
+    results: dict = {}
+    try:
+        bridge.start()
+        bridge.wait_discoverable(peer, 30.0)
+        pub = peer.publisher(ActuatorCommand, names.ACTUATORS, names.TOPIC_QOS[names.ACTUATORS])
+        eso_pub = peer.publisher(EsoState, names.ESO, names.TOPIC_QOS[names.ESO])
+        # the bridge arms the board on a DISARMED -> ARMED transition (never on its first sample)
+        wait_until(lambda: eso_pub.get_subscription_count() > 0, 10.0, what="bridge ESO subscription")
+        t_end = time.monotonic() + 0.5
+        while time.monotonic() < t_end:
+            eso_pub.publish(EsoState(mode=EsoState.MODE_DISARMED))
+            time.sleep(0.02)
+        eso = EsoState(mode=EsoState.MODE_ARMED)
+        try:
+            wait_until(lambda: (eso_pub.publish(eso), board.board.inputs().armed)[1], 20.0, 0.05,
+                       "board armed through the bridge")
+        except TimeoutError:
+            print(bridge.log()[-3000:])
+            raise
+        wait_until(lambda: pub.get_subscription_count() > 0, 10.0, what="bridge subscribed")
+        publish_at(peer, pub, 200.0, 1.0)  # warm-up
+        print(f"mavlink_bridge latency: actuators/command publish -> frame applied in the board "
+              f"stand-in (UDP loopback, {args.seconds:g} s per rate)")
+        for rate in (200.0, 500.0):
+            board.reset()
+            board.record = True
+            n = publish_at(peer, pub, rate, args.seconds)
+            time.sleep(0.1)  # let the last frames land
+            board.record = False
+            lat = np.array(board.latencies) * 1e3
+            got = len(lat)
+            p50, p99, pmax = (np.percentile(lat, 50), np.percentile(lat, 99), lat.max()) if got else (
+                float("nan"),) * 3
+            results[f"{int(rate)}Hz"] = dict(published=n, applied=got, p50_ms=p50, p99_ms=p99,
+                                             max_ms=pmax, loss=1 - got / n)
+            print(f"  {rate:5.0f} Hz: published {n:6d} applied {got:6d} ({got / n:6.1%})  "
+                  f"p50 {p50:6.3f} ms  p99 {p99:6.3f} ms  max {pmax:6.3f} ms")
+        # sustained rate: publish as fast as we can
+        board.reset()
+        board.record = True
+        t0 = time.monotonic()
+        n = publish_at(peer, pub, 0.0, args.seconds)
+        dt = time.monotonic() - t0
+        time.sleep(0.1)
+        board.record = False
+        got = len(board.latencies)
+        lat = np.array(board.latencies) * 1e3
+        results["max_rate"] = dict(published_per_s=n / dt, applied_per_s=got / dt,
+                                   ratio=got / n if n else float("nan"),
+                                   p50_ms=float(np.percentile(lat, 50)) if got else float("nan"))
+        print(f"  flat out: published {n / dt:7.0f} /s, applied {got / dt:7.0f} frames/s "
+              f"(ratio {got / max(n, 1):.2f}; latest-wins drops the rest), p50 {results['max_rate']['p50_ms']:.3f} ms")
+        ok = results["200Hz"]["p99_ms"] <= 2.0 and results["500Hz"]["p99_ms"] <= 2.0
+        print(f"  issue 9 budget p99 <= 2 ms for the bridge hop: {'met' if ok else 'NOT met'} "
+              f"(200 Hz {results['200Hz']['p99_ms']:.3f} ms, 500 Hz {results['500Hz']['p99_ms']:.3f} ms)")
+        if args.json:
+            args.json.write_text(json.dumps(results, indent=2))
+        bridge.stop_clean()
+    finally:
+        if bridge.running():
+            bridge.stop()
+        board.close()
+        peer.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
