@@ -39,24 +39,6 @@ def wait_until(predicate: Callable[[], Any], timeout: float, interval: float = 0
         threading.Event().wait(interval)
 
 
-def _param_arg(key: str, value: Any) -> str:
-    if isinstance(value, bool):
-        text = "true" if value else "false"
-    elif isinstance(value, (list, tuple)):
-        text = "[" + ",".join(_scalar(v) for v in value) + "]"
-    else:
-        text = _scalar(value)
-    return f"{key}:={text}"
-
-
-def _scalar(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return v if v else "''"
-    return repr(v)
-
-
 class NodeProcess:
     """One installed executable run as its own process."""
 
@@ -65,14 +47,17 @@ class NodeProcess:
                  remaps: dict[str, str] | None = None, args: Sequence[str] = (),
                  ros_args: bool = True, env: dict[str, str] | None = None,
                  log_dir: str | Path | None = None, vehicle_params: bool = True,
-                 cwd: str | Path | None = None) -> None:
+                 cwd: str | Path | None = None, prefix: Sequence[str] = ()) -> None:
+        """``prefix`` runs the executable under another command, e.g. ``ip netns exec NS env K=V``."""
         self.exe = exe
         self.node_name = name or exe
         self.namespace = namespace
         path = LIB / exe
         if not path.is_file():
             raise FileNotFoundError(f"{path} is not installed; run scripts/setup")
-        cmd = [str(path), *args]
+        log_dir = Path(log_dir or tempfile.mkdtemp(prefix="ductopus-test-"))
+        log_dir.mkdir(parents=True, exist_ok=True)
+        cmd = [*prefix, str(path), *args]
         if ros_args:
             cmd.append("--ros-args")
             if name:
@@ -82,8 +67,11 @@ class NodeProcess:
             files = ([VEHICLE_PARAMS] if vehicle_params else []) + list(params_files)
             for f in files:
                 cmd += ["--params-file", str(f)]
-            for k, v in (params or {}).items():
-                cmd += ["-p", _param_arg(k, v)]
+            if params:
+                # Overrides go into a parameter file of their own, keyed by this node's name and
+                # given last: rcl lets a node-specific file entry (`/**/mocap_ingest`) win over `-p`
+                # overrides (which count as `/**`), so file-based overrides are the reliable way.
+                cmd += ["--params-file", str(self._override_file(params, log_dir))]
             for k, v in (remaps or {}).items():
                 cmd += ["-r", f"{k}:={v}"]
         self.cmd = cmd
@@ -91,11 +79,23 @@ class NodeProcess:
         self.env.update(env or {})
         self.env.setdefault("PYTHONUNBUFFERED", "1")
         self.env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")
-        log_dir = Path(log_dir or tempfile.mkdtemp(prefix="ductopus-test-"))
-        log_dir.mkdir(parents=True, exist_ok=True)
         self.log_path = log_dir / f"{self.node_name}-{os.getpid()}-{id(self):x}.log"
         self.cwd = cwd
         self.proc: subprocess.Popen | None = None
+
+    def _override_file(self, params: dict[str, Any], log_dir: Path) -> Path:
+        import yaml
+
+        tree: dict[str, Any] = {}
+        for key, value in params.items():
+            node = tree
+            *groups, leaf = key.split(".")
+            for g in groups:
+                node = node.setdefault(g, {})
+            node[leaf] = list(value) if isinstance(value, tuple) else value
+        path = log_dir / f"{self.node_name}-{os.getpid()}-{id(self):x}-overrides.yaml"
+        path.write_text(yaml.safe_dump({f"/**/{self.node_name}": {"ros__parameters": tree}}))
+        return path
 
     def start(self) -> "NodeProcess":
         self._log = open(self.log_path, "wb")
