@@ -212,6 +212,12 @@ def robust_linear_fit(X: np.ndarray, y: np.ndarray, names: Sequence[str], opts: 
             return None
     Xi, yi = Xs[inlier], y[inlier]
     dof = Xi.shape[0] - p
+    if dof < 3 or np.linalg.matrix_rank(Xi) < p:
+        findings.append(Finding("error", where, "singular",
+                                f"the inputs of {', '.join(names)} do not determine the fit "
+                                f"({Xi.shape[0]} inlier samples, rank {np.linalg.matrix_rank(Xi)}"
+                                f" of {p}): vary every input independently"))
+        return None
     bs, *_ = np.linalg.lstsq(Xi, yi, rcond=None)
     res = yi - Xi @ bs
     s2 = float(res @ res) / dof
@@ -482,13 +488,16 @@ def fit_test1(s: Samples, prior: VehicleParams, opts: IdentifyOptions,
         ext_d.append(np.abs(dd[ext]))
         ext_tau.append(np.abs(torques[a][ext] - fa.coef[1]))
     ed, et = np.concatenate(ext_d), np.concatenate(ext_tau)
+    if ed.size < 2:
+        findings.append(Finding("error", "test1", "limits",
+                                f"only {ed.size} clean samples at the largest deflection: hold "
+                                "the vanes at their limits longer (the paper's maximum torque)"))
+        return None
     tq = t_quantile(0.5 + opts.confidence / 2.0, max(ed.size - 1, 1))
     dmax = Estimate("vane.deflection_max", float(ed.mean()),
-                    float(tq * ed.std(ddof=1) / math.sqrt(ed.size)) if ed.size > 1 else 0.0,
-                    "unit")
+                    float(tq * ed.std(ddof=1) / math.sqrt(ed.size)), "unit")
     tmax = Estimate("max vane torque", float(et.mean()),
-                    float(tq * et.std(ddof=1) / math.sqrt(et.size)) if et.size > 1 else 0.0,
-                    "N m")
+                    float(tq * et.std(ddof=1) / math.sqrt(et.size)), "N m")
     model_tmax = c * dmax.value * float(np.mean(factor))
     return Test1Result(
         Estimate("vane.c_m_delta", c, pooled.interval("C_Mdelta"), "N m/unit"), dmax, tmax,
