@@ -76,14 +76,23 @@ def run(node_factory: Callable[[], Node], executor_factory: Callable[[], Any] | 
 
     A bad parameter at start-up (ParameterError) prints the message and exits with status 2.
     """
+    return run_nodes([node_factory], executor_factory, args)
+
+
+def run_nodes(node_factories: list[Callable[[], Node]],
+              executor_factory: Callable[[], Any] | None = None,
+              args: list[str] | None = None) -> int:
+    """Several nodes in one process under one executor (as a component container hosts them)."""
     rclpy.init(args=args if args is not None else sys.argv)
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
-    node = None
+    nodes: list[Node] = []
     code = 0
     try:
-        node = node_factory()
+        for factory in node_factories:
+            nodes.append(factory())
         executor = executor_factory() if executor_factory else SingleThreadedExecutor()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         executor.spin()
     except P.ParameterError as exc:
         print(f"[ERROR] bad parameter: {exc}", file=sys.stderr)
@@ -91,7 +100,7 @@ def run(node_factory: Callable[[], Node], executor_factory: Callable[[], Any] | 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in nodes:
             close = getattr(node, "close", None)
             if callable(close):
                 close()
