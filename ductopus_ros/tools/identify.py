@@ -33,13 +33,14 @@ from typing import Sequence
 
 import numpy as np
 
+from .. import names
 from ..core import bench_data
 from ..core.bench_data import BenchConfig, BenchLog
 from ..core.identify import BadLogError, IdentifyOptions, IdentifyResult, identify, parameter_file_text
 from ..core.params import ParameterError, default_config_dir, load_vehicle
 
-COMMAND_TOPIC = "actuators/command"   # names.ACTUATORS (kept literal: the tool runs without rclpy)
-WRENCH_TOPIC = "bench/wrench"         # names.BENCH_WRENCH
+COMMAND_TOPIC = names.ACTUATORS       # ductopus_interfaces/ActuatorCommand
+WRENCH_TOPIC = names.BENCH_WRENCH     # geometry_msgs/WrenchStamped of the F/T sensor
 
 
 class InputError(RuntimeError):
