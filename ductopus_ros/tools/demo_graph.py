@@ -153,6 +153,23 @@ class GraphOptions:
     other_nice: int = -5
 
 
+def overload_params(load_per_core: float, threshold: float = 2.0) -> dict[str, dict[str, Any]]:
+    """Parameter changes for a machine so loaded that processes wait > 25 ms for a CPU.
+
+    The controller's failsafe (no fresh state for 3 mocap frames = 25 ms) is right for a flight
+    computer, but on a shared machine at several runnable processes per core a simulated flight
+    would end in FAILSAFE because of the scheduler, not the vehicle. Above ``threshold`` runnable
+    processes per core the stale limits (controller failsafe, mocap_ingest's stale flag) are raised
+    to 12 frames (100 ms at 120 Hz) and the allocator's wrench watchdog to 150 ms; the caller
+    says so and records it.
+    """
+    if load_per_core <= threshold:
+        return {}
+    return {"attitude_controller": {"failsafe.stale_frames": 12},
+            "mocap_ingest": {"health.stale_frames": 12},
+            "actuator_allocator": {"wrench_timeout_s": 0.15}}
+
+
 class Graph:
     """Start / stop the node graph of the demo."""
 
@@ -267,10 +284,10 @@ class Graph:
                  "mavlink_bridge"}
         for exe in self.opts.nodes:
             nice = self.opts.chain_nice if exe in chain else self.opts.other_nice
-            # the flight software above the simulated world, so the sim's physics bursts never
-            # hold up a control step (SCHED_RR slices are 100 ms at one priority)
+            # the simulated world (vehicle, Motive, board: separate hardware in reality, never
+            # held up by our software) one level above the flight software
             rt = 0 if exe not in chain else (
-                self.opts.chain_rt_priority if exe == "sim" else self.opts.chain_rt_priority + 10)
+                self.opts.chain_rt_priority + 10 if exe == "sim" else self.opts.chain_rt_priority)
             self.procs.append(Proc(exe, self.command(exe), self.logs / f"{exe}.log", self.env,
                                    nice=nice, rt_priority=rt).start())
         if self.opts.record:
@@ -292,7 +309,8 @@ class Graph:
                      timeout_s: float | None = None) -> int:
         """Run scenario_runner to its end (output echoed and kept in logs/scenario_runner.log)."""
         runner = Proc("scenario_runner", self.runner_command(scenario, extra),
-                      self.logs / "scenario_runner.log", self.env, nice=self.opts.other_nice)
+                      self.logs / "scenario_runner.log", self.env, nice=self.opts.other_nice,
+                      rt_priority=max(self.opts.chain_rt_priority - 10, 0))
         runner.start()
         pos = 0
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
@@ -350,8 +368,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     opts = ap.parse_args(argv)
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
-    graph = Graph(GraphOptions(out_dir=out, namespace=opts.namespace))
     say = lambda s: print(f"[demo] {s}", flush=True)  # noqa: E731
+    load = os.getloadavg()[0] / (os.cpu_count() or 1)
+    extra = overload_params(load)
+    if extra:
+        say(f"WARNING: this machine is overloaded ({load:.1f} runnable processes per core): "
+            f"the controller's stale-state failsafe is relaxed for this simulated run: {extra}")
+    graph = Graph(GraphOptions(out_dir=out, namespace=opts.namespace, extra_params=extra))
+    (out / "run.json").write_text(json.dumps({"load_per_core": load, "overrides": extra}))
     say(f"output folder {out}")
     say(f"ROS_DOMAIN_ID={graph.env.get('ROS_DOMAIN_ID', '0')} "
         f"ROS_AUTOMATIC_DISCOVERY_RANGE={graph.env.get('ROS_AUTOMATIC_DISCOVERY_RANGE')}")

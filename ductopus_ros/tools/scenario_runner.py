@@ -258,6 +258,7 @@ class Flight:
         self.refused_as_expected = False
         self.abort_reason = ""
         self.last_change_t = -math.inf
+        self.before_release: tuple[Any, Any] | None = None
 
     def say(self, text: str) -> None:
         self.out(f"[{self.r.now() - self.t0:7.2f} s] {text}")
@@ -526,6 +527,10 @@ class Flight:
         return None
 
     def release(self, step: S.Step) -> str | None:
+        if self.before_release is None:
+            # "every load stays attached" is judged up to the first requested release
+            with self.r.lock:
+                self.before_release = (self.r.latest_slots, self.r.latest_loads)
         if step.slot == "all":
             resp = self.r.call(self.r.cli_release_all, self.r.Trigger.Request())
         else:
@@ -577,8 +582,7 @@ class Flight:
         with self.r.lock:
             vt = np.array(self.r.log.vane_t)
             vv = np.array(self.r.log.vane).reshape(-1, 2)
-            slots = self.r.latest_slots
-            loads = self.r.latest_loads
+            slots, loads = self.before_release or (self.r.latest_slots, self.r.latest_loads)
             truth_used = self.r.measure == "truth" or (
                 self.r.measure == "auto" and len(self.r.log.truth_t) > 10)
         # A paired load shows its whole mass on both of its slots (slot manager and sim alike).
