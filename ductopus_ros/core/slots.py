@@ -307,7 +307,7 @@ class TorqueStepDetector:
         self.mass_filtered = math.nan
         self.mass_baseline = math.nan
         self._t: float | None = None
-        self._window: deque[tuple[float, np.ndarray]] = deque()
+        self._window = _HalvedWindow()
         self.level: np.ndarray | None = None   # settled window mean, None while not settled
         self.rejected = 0
         self.samples = 0
@@ -340,7 +340,7 @@ class TorqueStepDetector:
             self.filtered = tau.copy()
             self.mass_filtered = s.estimated_mass_kg
             self._t = s.t_s
-            self._window.append((s.t_s, self.filtered.copy()))
+            self._window.push(s.t_s, self.filtered)
             return None
         dt = s.t_s - self._t
         self._t = s.t_s
@@ -352,9 +352,8 @@ class TorqueStepDetector:
                                   + a * (s.estimated_mass_kg - self.mass_filtered))
         else:
             self.mass_filtered = math.nan
-        self._window.append((s.t_s, self.filtered.copy()))
-        while self._window and s.t_s - self._window[0][0] > self.p.settle_time_s:
-            self._window.popleft()
+        self._window.push(s.t_s, self.filtered)
+        self._window.expire(s.t_s - self.p.settle_time_s)
         level = self._settled(s)
         self.level = level
         if level is None:
@@ -381,18 +380,67 @@ class TorqueStepDetector:
         Steady: the window spans the settle time, the roll/pitch rates are small, and the means of
         its two halves differ by at most the tolerance (a slope test that noise does not fool).
         """
-        if not self._window or self._window[-1][0] - self._window[0][0] < 0.95 * self.p.settle_time_s:
+        w = self._window
+        if w.span_s() < 0.95 * self.p.settle_time_s:
             return None
         if max(abs(s.rate_rad_s[0]), abs(s.rate_rad_s[1])) > self.p.max_body_rate_rad_s:
             return None
-        values = np.array([v for _, v in self._window])
-        half = len(values) // 2
-        if half < 2:
+        if len(w.first) < 2:
             return None
-        first, second = values[:half].mean(axis=0), values[half:].mean(axis=0)
+        first, second = w.sum1 / len(w.first), w.sum2 / len(w.second)
         if float(np.hypot(*(second - first))) > self.p.settle_tolerance_n_m:
             return None
-        return values.mean(axis=0)
+        return (w.sum1 + w.sum2) / (len(w.first) + len(w.second))
+
+
+class _HalvedWindow:
+    """Time window of 2-vectors split into two halves (by count) with running sums, so the
+    settle test costs O(1) per sample. ``first`` holds the older floor(n/2) samples."""
+
+    def __init__(self) -> None:
+        self.first: deque[tuple[float, np.ndarray]] = deque()
+        self.second: deque[tuple[float, np.ndarray]] = deque()
+        self.sum1 = np.zeros(2)
+        self.sum2 = np.zeros(2)
+
+    def clear(self) -> None:
+        self.first.clear()
+        self.second.clear()
+        self.sum1 = np.zeros(2)
+        self.sum2 = np.zeros(2)
+
+    def push(self, t_s: float, v: np.ndarray) -> None:
+        v = np.array(v, dtype=float)
+        self.second.append((t_s, v))
+        self.sum2 = self.sum2 + v
+        self._balance()
+
+    def expire(self, t_oldest_s: float) -> None:
+        while self.first and self.first[0][0] < t_oldest_s:
+            self.sum1 = self.sum1 - self.first.popleft()[1]
+            self._balance()
+        while not self.first and self.second and self.second[0][0] < t_oldest_s:
+            self.sum2 = self.sum2 - self.second.popleft()[1]
+            self._balance()
+
+    def span_s(self) -> float:
+        oldest = self.first[0][0] if self.first else self.second[0][0] if self.second else None
+        return 0.0 if oldest is None else self.second[-1][0] - oldest
+
+    def _balance(self) -> None:
+        while len(self.second) - len(self.first) > 1:
+            item = self.second.popleft()
+            self.sum2 = self.sum2 - item[1]
+            self.sum1 = self.sum1 + item[1]
+            self.first.append(item)
+        while len(self.first) > len(self.second):
+            item = self.first.pop()
+            self.sum1 = self.sum1 - item[1]
+            self.sum2 = self.sum2 + item[1]
+            self.second.appendleft(item)
+        if not self.first and not self.second:
+            self.sum1 = np.zeros(2)
+            self.sum2 = np.zeros(2)
 
 
 # ---------------------------------------------------------------------------------------------
