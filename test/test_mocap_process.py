@@ -368,3 +368,13 @@ def test_pose_topic_from_a_reliable_publisher_gives_the_true_attitude(peer, proc
     assert m.yaw == pytest.approx(math.pi / 2, abs=1e-9)
     states.wait_for(lambda m: m.stale, 5, "stale after the poses stopped")
     procs[-1].stop_clean()
+
+
+def test_bad_interface_address_stops_the_node_with_a_clear_message(procs):
+    # (value checks of every parameter are unit-tested in test_mocap_pipeline.py)
+    for params, text in (({"natnet.local_interface": "10.255.255.254"}, "local_interface"),):
+        node = NodeProcess("mocap_ingest", params=params).start()
+        procs.append(node)
+        assert node.proc.wait(20) == 2
+        assert "bad parameter" in node.log() and text in node.log()
+        assert "Traceback" not in node.log()

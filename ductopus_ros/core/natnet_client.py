@@ -114,6 +114,7 @@ class NatNetClient:
         self.models: N.ModelDefinitions | None = None
         self.body_id: int | None = config.rigid_body_id if config.rigid_body_id >= 0 else None
         self.echoes: list[EchoSample] = []
+        self.last_error = ""
         self._server_ip = socket.gethostbyname(config.server_address)
         self._cmd_addr = (self._server_ip, config.command_port)
         self._cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -315,12 +316,20 @@ class NatNetClient:
             except N.UnsupportedVersion as exc:
                 st.count_error(exc)
                 return
+            if self.config.multicast and self._data is None:
+                try:
+                    self._open_multicast(msg)
+                except OSError as exc:   # keep connecting; the caller reports last_error
+                    st.socket_errors += 1
+                    group = self.config.multicast_address or msg.multicast_address
+                    port = self.config.data_port or msg.data_port
+                    self.last_error = (f"cannot join multicast {group}:{port} on "
+                                       f"{self.config.local_interface}: {exc}")
+                    return
             self.server_info = msg
             self.version = version
             self._want_models = True
             self._next_models = 0.0
-            if self.config.multicast:
-                self._open_multicast(msg)
             return
         if isinstance(msg, N.ModelDefinitions):
             if not self._want_models:

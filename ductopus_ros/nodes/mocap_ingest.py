@@ -73,13 +73,19 @@ class MocapIngest(Node):
         if p.source == "natnet":
             self.source_code = AttitudeState.SOURCE_NATNET
             n = p.natnet
-            self.client = NatNetClient(NatNetClientConfig(
-                server_address=n.server_address, command_port=n.command_port,
-                multicast=n.transport == "multicast", multicast_address=n.multicast_address,
-                data_port=n.data_port, local_interface=n.local_interface,
-                rigid_body_name=n.rigid_body_name, rigid_body_id=n.rigid_body_id,
-                keepalive_period_s=n.keepalive_period_s, connect_retry_s=n.connect_retry_s,
-                echo_period_s=n.echo_period_s, socket_buffer_bytes=n.socket_buffer_bytes))
+            try:
+                self.client = NatNetClient(NatNetClientConfig(
+                    server_address=n.server_address, command_port=n.command_port,
+                    multicast=n.transport == "multicast", multicast_address=n.multicast_address,
+                    data_port=n.data_port, local_interface=n.local_interface,
+                    rigid_body_name=n.rigid_body_name, rigid_body_id=n.rigid_body_id,
+                    keepalive_period_s=n.keepalive_period_s, connect_retry_s=n.connect_retry_s,
+                    echo_period_s=n.echo_period_s, socket_buffer_bytes=n.socket_buffer_bytes))
+            except OSError as exc:
+                raise P.ParameterError(
+                    f"natnet: cannot reach server_address {n.server_address!r} or bind "
+                    f"local_interface {n.local_interface!r}: {exc} (check the addresses; "
+                    "local_interface must be an address of this machine)") from exc
             self.pose_pub = self.create_publisher(PoseStamped, names.MOCAP_POSE,
                                                   names.QOS_SENSOR)
             self._thread = threading.Thread(target=self._natnet_loop, name="natnet_rx",
@@ -179,29 +185,37 @@ class MocapIngest(Node):
 
     # --- NatNet ----------------------------------------------------------------------------
     def _natnet_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._natnet_step()
+            except Exception as exc:  # never let the receive thread die: report and go on
+                if self._stop.is_set():
+                    return
+                self.get_logger().error(f"NatNet receive step failed: {exc!r}",
+                                        throttle_duration_sec=5.0)
+                self._stop.wait(0.01)
+
+    def _natnet_step(self) -> None:
         client = self.client
         assert client is not None
-        try:
-            while not self._stop.is_set():
-                now = time.time()
-                due = client.service(now)
-                timeout = min(due, 0.05, self._next_wakeup(now))
-                client.poll(timeout, self._on_frame)
-                if self.clock_map is None and client.server_info is not None:
-                    self.clock_map = ClockMapper(client.clock_frequency_hz() or 1)
-                    self.get_logger().info(
-                        f"connected to {client.server_info.app_name} "
-                        f"{client.server_info.app_version}, NatNet {client.version}, clock "
-                        f"{client.clock_frequency_hz()} Hz")
-                if self.clock_map is not None and len(client.echoes) and \
-                        client.stats.echoes_received != self._echo_seen:
-                    self._echo_seen = client.stats.echoes_received
-                    e = client.echoes[-1]
-                    self.clock_map.observe_echo(e.send_time_s, e.recv_time_s, e.server_ticks)
-                self._check_stale(time.time())
-        except Exception as exc:  # keep the node alive and say why the stream stopped
-            if not self._stop.is_set():
-                self.get_logger().error(f"NatNet receive thread stopped: {exc!r}")
+        now = time.time()
+        due = client.service(now)
+        timeout = min(due, 0.05, self._next_wakeup(now))
+        client.poll(timeout, self._on_frame)
+        if client.last_error:
+            self.get_logger().error(client.last_error, throttle_duration_sec=5.0)
+            client.last_error = ""
+        if self.clock_map is None and client.server_info is not None:
+            self.clock_map = ClockMapper(client.clock_frequency_hz() or 1)
+            self.get_logger().info(
+                f"connected to {client.server_info.app_name} {client.server_info.app_version}, "
+                f"NatNet {client.version}, clock {client.clock_frequency_hz()} Hz")
+        if self.clock_map is not None and client.echoes and \
+                client.stats.echoes_received != self._echo_seen:
+            self._echo_seen = client.stats.echoes_received
+            e = client.echoes[-1]
+            self.clock_map.observe_echo(e.send_time_s, e.recv_time_s, e.server_ticks)
+        self._check_stale(time.time())
 
     def _on_frame(self, rf: ReceivedFrame) -> None:
         f = rf.frame
