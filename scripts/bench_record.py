@@ -6,9 +6,10 @@
 
 Starts the installed ``bag_record`` executable and a publisher process (this script with
 ``--publisher``) that sends std_msgs/UInt64 sequence numbers 0, 1, 2, ... on each topic (reliable,
-keep last 2000) at fixed absolute times and waits until the recorder acknowledged all; stops the recorder with SIGINT; reads the bag back with
+history as deep as the run) at fixed absolute times and waits until the recorder acknowledged all; stops the recorder with SIGINT; reads the bag back with
 rosbags; prints throughput, lost / duplicated / reordered messages per topic and the recorder's
-CPU share (user + system time from /proc over the wall time of the run, 100 % = one core).
+CPU share (user + system time from /proc while publishing, and its total CPU from then to its
+exit — backlog and file close included — over the publishing time; 100 % = one core).
 Exit status 1 if any message was lost.
 """
 from __future__ import annotations
@@ -44,7 +45,10 @@ def run_publisher(n_topics: int, rate_hz: float, duration_s: float, wait_s: floa
 
     rclpy.init()
     node = rclpy.create_node("bench_record_publisher")
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
+    total = int(round(duration_s * rate_hz))
+    # history as deep as the run: a sample the recorder has not acknowledged yet is never
+    # overwritten by the publisher, so every loss counted below is the recorder's
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=total + 10,
                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
     pubs = [node.create_publisher(UInt64, TOPIC_FMT.format(i), qos) for i in range(n_topics)]
     deadline = time.monotonic() + wait_s
@@ -57,7 +61,6 @@ def run_publisher(n_topics: int, rate_hz: float, duration_s: float, wait_s: floa
     header = b"\x00\x01\x00\x00"
     pack = struct.Struct("<Q").pack
     period = 1.0 / rate_hz
-    total = int(round(duration_s * rate_hz))
     t0 = time.monotonic() + 0.05
     print("START", flush=True)
     for k in range(total):
@@ -136,11 +139,16 @@ def main() -> int:
             out += line
     pub.wait(30)
     rec.send_signal(signal.SIGINT)
-    rec.wait(30)
+    # reap it ourselves for its total CPU time: a loaded recorder may still be writing after
+    # the publisher's DONE, and that work belongs to the recording too
+    _pid, _status, usage = os.wait4(rec.pid, 0)
+    rec.returncode = os.waitstatus_to_exitcode(_status)
+    cpu_total = usage.ru_utime + usage.ru_stime - cpu_start
     log.close()
     result = json.loads(out.strip().splitlines()[-1]) if out.strip() else {"error": "no output"}
-    if "error" in result:
-        print(f"publisher failed: {result['error']}; recorder log:\n"
+    if "error" in result or not result.get("acked"):
+        print(f"publisher failed: {result.get('error', 'not all messages acknowledged')}; "
+              f"recorder log:\n"
               f"{(bag.parent / 'bag_record.log').read_text()[-3000:]}")
         return 1
     sent = result["sent_per_topic"]
@@ -149,6 +157,7 @@ def main() -> int:
     lost = sum(v["lost"] for v in per.values())
     wall = result["publish_wall_s"]
     cpu_share = (cpu_end - cpu_start) / (t_end - t_start)
+    cpu_share_total = cpu_total / wall
     print(f"topics {a.topics} x {a.rate:.0f} Hz for {a.duration:.1f} s "
           f"(compression {a.compression})")
     print(f"sent     {sent * a.topics} messages, {sent * a.topics / wall:.0f} msg/s aggregate")
@@ -156,8 +165,11 @@ def main() -> int:
           f"({100.0 * lost / max(1, sent * a.topics):.3f} %), duplicates "
           f"{sum(v['duplicates'] for v in per.values())}, out of order "
           f"{sum(v['out_of_order'] for v in per.values())}")
-    print(f"recorder CPU share {100 * cpu_share:.0f} % of one core over {t_end - t_start:.1f} s "
-          f"({1e6 * (cpu_end - cpu_start) / max(1, received):.0f} us CPU per message)")
+    print(f"recorder CPU share {100 * cpu_share:.0f} % of one core while publishing "
+          f"({t_end - t_start:.1f} s); all recording work incl. backlog and close: "
+          f"{cpu_total:.2f} s CPU = {100 * cpu_share_total:.0f} % of the publishing time, "
+          f"{1e6 * cpu_total / max(1, received):.0f} us per message")
+    print(f"recorder exit status {rec.returncode}")
     size = sum(p.stat().st_size for p in bag.glob("*.mcap"))
     print(f"bag {bag} {size / 1e6:.1f} MB")
     return 0 if lost == 0 else 1

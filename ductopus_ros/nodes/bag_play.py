@@ -20,6 +20,7 @@ process exits when the bag has been played and every reliable subscriber has ack
 from __future__ import annotations
 
 import argparse
+import queue
 import sys
 import threading
 import time
@@ -50,9 +51,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     p.add_argument("-d", "--delay", type=float, default=0.0, help="s to wait before playing")
     p.add_argument("--qos-profile-overrides-path", default="")
     p.add_argument("-s", "--storage", default="mcap")
+    p.add_argument("--read-ahead-queue-size", type=int, default=1000,
+                   help="messages read ahead of playback")
     a = p.parse_args(list(argv))
     if not a.rate > 0:
         p.error(f"--rate {a.rate} must be > 0")
+    if a.read_ahead_queue_size < 1:
+        p.error("--read-ahead-queue-size must be >= 1")
     if a.start_offset < 0 or a.delay < 0 or a.clock < 0:
         p.error("--start-offset, --delay and --clock must not be negative")
     if a.storage != "mcap":
@@ -190,11 +195,47 @@ class BagPlayer(Node):
             if not self._stop:
                 rclpy.try_shutdown(context=self.context)
 
+    def _read_ahead(self, out: "queue.Queue[Any]", topics: list[str]) -> None:
+        """Reader thread: decode-free MCAP iteration into a bounded queue (``--read-ahead-queue-size``)
+        so that reading and decompressing never delay a publish."""
+        try:
+            for m in self.reader.messages(topics=topics, start_ns=self.play_from_ns):
+                while not self._stop:
+                    try:
+                        out.put(m, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if self._stop:
+                    return
+            end: Any = None
+        except Exception as exc:  # surfaces in the playback thread
+            end = exc
+        while not self._stop:
+            try:
+                out.put(end, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
     def _play_once(self) -> None:
         topics = list(self.publishers_by_topic)
         if not topics:
             return
-        for m in self.reader.messages(topics=topics, start_ns=self.play_from_ns):
+        pending: queue.Queue[Any] = queue.Queue(maxsize=self.args.read_ahead_queue_size)
+        reader = threading.Thread(target=self._read_ahead, args=(pending, topics), daemon=True)
+        reader.start()
+        while True:
+            try:
+                m = pending.get(timeout=0.1)
+            except queue.Empty:
+                if self._stop:
+                    return
+                continue
+            if m is None:
+                break
+            if isinstance(m, Exception):
+                raise m
             with self._cv:
                 while True:
                     if self._stop:
@@ -208,6 +249,7 @@ class BagPlayer(Node):
                     self._cv.wait(min(wait_s, 0.1))
             self.publishers_by_topic[m.topic].publish(m.data)
             self.published += 1
+        reader.join(timeout=1.0)
 
     def close(self) -> None:
         with self._cv:

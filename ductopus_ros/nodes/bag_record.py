@@ -21,6 +21,7 @@ import argparse
 import datetime
 import importlib
 import re
+import signal
 import sys
 import time
 from pathlib import Path
@@ -28,6 +29,8 @@ from typing import Any, Sequence
 
 import rclpy
 import yaml
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
@@ -210,15 +213,32 @@ def writer_options(a: argparse.Namespace) -> rb.WriterOptions:
 
 
 class _Sink:
-    """Per-topic raw callback: receive time now, publish time from the DDS source timestamp."""
+    """Per-topic raw callback: receive time now, publish time from the DDS source timestamp.
 
-    __slots__ = ("topic", "write", "now")
+    After the message the executor delivered, it takes up to ``batch`` more that are already
+    waiting on the same subscription directly from its handle: the executor's per-callback
+    overhead (wait set, task) is paid once per batch instead of once per message, which is
+    what lets a Python recorder keep up with thousands of messages per second.
+    """
 
-    def __init__(self, topic: str, write: Any, now: Any) -> None:
+    __slots__ = ("topic", "write", "now", "sub", "batch")
+
+    def __init__(self, topic: str, write: Any, now: Any, batch: int = 256) -> None:
         self.topic, self.write, self.now = topic, write, now
+        self.sub: Any = None
+        self.batch = batch
 
     def __call__(self, data: bytes, info: Any) -> None:
         self.write(self.topic, self.now(), data, info.get("source_timestamp") or None)
+        sub = self.sub
+        if sub is None:
+            return
+        handle, msg_type = sub.handle, sub.msg_type
+        for _ in range(self.batch):
+            got = handle.take_message(msg_type, True)
+            if got is None:
+                return
+            self.write(self.topic, self.now(), got[0], got[1].get("source_timestamp") or None)
 
 
 class BagRecorder(Node):
@@ -242,10 +262,33 @@ class BagRecorder(Node):
         else:
             self._now = time.time_ns
         self._closed = False
-        self.create_timer(max(args.polling_interval, 10) / 1000.0, self._discover)
-        self.create_timer(0.1, self.writer.poll)
+        # Ctrl-C / SIGTERM: do not let rclpy shut the context down from the signal handler
+        # (a message the executor already took for a callback that never runs would be lost);
+        # set a flag, and let a timer - between callbacks - drain the queues and shut down.
+        # A guard condition wakes the executor at once; the timers run on the steady clock so
+        # that they keep running under --use-sim-time when /clock stops.
+        self._stop_requested = 0
+        self.drained = 0
+        self._stop_gc = self.create_guard_condition(self._check_stop)
+        signal.signal(signal.SIGINT, self._on_signal)
+        signal.signal(signal.SIGTERM, self._on_signal)
+        steady = RosClock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(max(args.polling_interval, 10) / 1000.0, self._discover, clock=steady)
+        self.create_timer(0.1, self.writer.poll, clock=steady)
         self._discover()
         self.get_logger().info(f"Recording to {self.writer.dir} ...")
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self._stop_requested += 1
+        if self._stop_requested > 1:  # a second Ctrl-C: stop now
+            rclpy.try_shutdown(context=self.context)
+        else:
+            self._stop_gc.trigger()
+
+    def _check_stop(self) -> None:
+        if self._stop_requested:
+            self._drain_into_bag()
+            rclpy.try_shutdown(context=self.context)
 
     def _selected(self, name: str) -> bool:
         if self.exclude and self.exclude.search(name):
@@ -292,8 +335,8 @@ class BagRecorder(Node):
                 name=name, type=type_name, definition=definition,
                 offered_qos_profiles=tuple(record_of(q) for q in offers),
                 type_description_hash=type_hash))
-            self.subs[name] = self.create_subscription(
-                cls, name, _Sink(name, self._write, self._now), qos, raw=True)
+            sink = _Sink(name, self._write, self._now)
+            self.subs[name] = sink.sub = self.create_subscription(cls, name, sink, qos, raw=True)
             self.get_logger().info(f"Subscribed to topic '{name}' ({type_name})")
 
     def _write(self, topic: str, t_ns: int, data: bytes, pub_ns: int | None) -> None:
@@ -306,7 +349,7 @@ class BagRecorder(Node):
             if self.errors < 5:
                 self.get_logger().error(f"write failed on {topic}: {exc}")
 
-    def _drain(self) -> int:
+    def _drain_into_bag(self) -> int:
         """Take what DDS already received but the executor had not delivered (Ctrl-C)."""
         taken = 0
         for topic, sub in self.subs.items():
@@ -322,15 +365,16 @@ class BagRecorder(Node):
                         taken += 1
             except Exception as exc:  # an invalid handle at shutdown ends the drain of this topic
                 self.get_logger().debug(f"drain of {topic} stopped: {exc}")
+        self.drained += taken
         return taken
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        drained = self._drain()
-        if drained:
-            print(f"[bag_record] took {drained} queued messages before closing", flush=True)
+        self._drain_into_bag()
+        if self.drained:
+            print(f"[bag_record] took {self.drained} queued messages before closing", flush=True)
         info = self.writer.close()
         counts = ", ".join(f"{t['topic_metadata']['name']}: {t['message_count']}"
                            for t in info["topics_with_message_count"])
