@@ -298,7 +298,7 @@ def test_replay_reproduces_rates_and_clock_drives_node_on_sim_time(peer, procs, 
 def test_play_rate_offset_pause_and_toggle(peer, procs, tmp_path: Path) -> None:
     bag, t0 = _write_replay_bag(tmp_path / "flight", 3.0)
     setpoint = Stamped(peer, AttitudeSetpoint, "/" + names.SETPOINT, QoSProfile(depth=1000))
-    clock = peer.collect(Clock, names.CLOCK, QoSProfile(depth=1000))
+    clock = Stamped(peer, Clock, names.CLOCK, QoSProfile(depth=1000))
     player = NodeProcess("bag_play", name=PLAYER, vehicle_params=False, log_dir=tmp_path,
                          args=[str(bag / "flight_0.mcap"), "-r", "2", "--start-offset", "1.0",
                                "--clock", "200", "--topics", "/control/setpoint", "-p"])
@@ -308,17 +308,23 @@ def test_play_rate_offset_pause_and_toggle(peer, procs, tmp_path: Path) -> None:
     assert peer.call(Trigger, names.BAG_TOGGLE_PAUSED, Trigger.Request()).message == "resumed"
     setpoint.wait_count(20, 10)
     assert peer.call(Trigger, names.BAG_PAUSE, Trigger.Request()).message == "paused"
-    held = len(setpoint)
-    mark = len(clock)
-    clock.wait_count(mark + 40, 10)                         # 0.2 s of /clock while paused
-    frozen = {c.clock.sec * 10**9 + c.clock.nanosec for c in clock.messages[mark + 2:mark + 40]}
-    assert len(frozen) == 1 and len(setpoint) <= held + 1
+    t_paused = time.time()
+    # judged by when the player sent them (source timestamps), not when this process got them
+    wait_until(lambda: sum(t > t_paused for t in clock.times) >= 40, 10,
+               what="0.2 s of /clock while paused")
+    frozen = {c.clock.sec * 10**9 + c.clock.nanosec
+              for c, t in zip(list(clock.messages), list(clock.times)) if t > t_paused}
+    assert len(frozen) == 1
+    t_resume = time.time()
     assert peer.call(Trigger, names.BAG_TOGGLE_PAUSED, Trigger.Request()).message == "resumed"
     wait_until(lambda: not player.running(), 20, what="player to finish")
     assert player.proc.returncode == 0, player.log()
     # offset 1.0 s skips setpoints k = 0..196 (every 4th of 200 Hz): 100 of 150 remain
     assert len(setpoint) == 100
     assert setpoint.messages[0].roll == pytest.approx(2.0)
-    # rate x2: 50 Hz in the bag arrive at 100 Hz (the first 20 before the pause)
-    assert _rate(setpoint.times[:held]) == pytest.approx(100.0, rel=0.05)
-    assert _rate(setpoint.times[held + 1:]) == pytest.approx(100.0, rel=0.02)
+    before = [t for t in setpoint.times if t < t_paused]
+    after = [t for t in setpoint.times if t > t_resume]
+    assert len(before) + len(after) == 100             # nothing sent while paused
+    # rate x2: 50 Hz in the bag are sent at 100 Hz, before and after the pause
+    assert _rate(before) == pytest.approx(100.0, rel=0.05)
+    assert _rate(after) == pytest.approx(100.0, rel=0.02)
