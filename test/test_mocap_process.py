@@ -158,7 +158,7 @@ def start_node(procs: list, peer, **params: Any) -> NodeProcess:
     params.setdefault("diagnostics_period_s", 0.25)
     node = NodeProcess("mocap_ingest", params=params).start()
     procs.append(node)
-    node.wait_discoverable(peer)
+    node.wait_discoverable(peer, 45.0)       # generous: CI boxes run many suites at once
     return node
 
 

@@ -25,6 +25,7 @@ TESTDATA = Path(__file__).resolve().parents[2] / "shared" / "testdata" / "natnet
 CODEC_PACKETS = 100_000
 LIVE_PACKETS = 12_000
 LIVE_RATE_PPS = 4_000          # paced so the kernel socket buffer does not overflow
+LIVE_CHUNK = 1_000
 
 
 def seed_packets(body_id: int = 1) -> list[tuple[bytes, N.Version]]:
@@ -178,17 +179,23 @@ def test_live_node_counts_every_bad_packet_and_keeps_tracking(peer, procs):
         before = wait_diag(diag, lambda d: d["connected"] == "True")
         errors0, packets0 = int(before["decode_errors"]), int(before["packets"])
         t0 = time.monotonic()
-        assert st.ask("raw", packets, LIVE_RATE_PPS, timeout=60.0) == ("raw", LIVE_PACKETS)
+        # in chunks, each sent once the node has caught up with the last: on a loaded machine a
+        # starved node must not lose datagrams to a full socket buffer (that is counted too, as
+        # socket_drops, but would make the exact count below impossible)
+        for i in range(0, LIVE_PACKETS, LIVE_CHUNK):
+            chunk = packets[i:i + LIVE_CHUNK]
+            assert st.ask("raw", chunk, LIVE_RATE_PPS, timeout=60.0) == ("raw", len(chunk))
+            try:
+                after = wait_diag(diag, lambda d: int(d["packets"]) >= packets0 + i + len(chunk),
+                                  30, "the node to read the chunk")
+            except TimeoutError as exc:
+                d = diag_values(diag)
+                raise AssertionError(f"{exc}: node read {int(d['packets']) - packets0} of "
+                                     f"{i + len(chunk)} packets, kernel drops "
+                                     f"{d.get('socket_drops')}") from None
         send_s = time.monotonic() - t0
-        try:
-            after = wait_diag(diag, lambda d: int(d["decode_errors"]) >= errors0 + expected_bad
-                              and int(d["packets"]) >= packets0 + LIVE_PACKETS, 30,
-                              f"{expected_bad} more decode errors")
-        except TimeoutError as exc:
-            d = diag_values(diag)
-            raise AssertionError(f"{exc}: node counted {int(d['decode_errors']) - errors0} "
-                                 f"errors in {int(d['packets']) - packets0} packets, kernel "
-                                 f"drops {d.get('socket_drops')}") from None
+        after = wait_diag(diag, lambda d: int(d["decode_errors"]) >= errors0 + expected_bad, 30,
+                          f"{expected_bad} more decode errors")
         assert int(after["decode_errors"]) - errors0 == expected_bad
         assert after["socket_drops"] == "0"
         assert procs[-1].running()
