@@ -335,6 +335,7 @@ class Flight:
         from std_srvs.srv import SetBool
 
         self.peer = peer
+        self.procs = procs
         self.tmp_path = tmp_path
         # Lockstep on simulated time (/clock): the loop stays closed however loaded the machine is.
         sim_time = {"use_sim_time": True}
@@ -398,8 +399,25 @@ def sim_slot_held(msg: SlotArray, k: int) -> bool:
     return slot(msg, k).load == SlotState.LOAD_ATTACHED
 
 
-def test_flight_25g_on_slot_1_estimated_then_released_and_80g_refused(peer, procs, tmp_path):
-    f = Flight(peer, procs, tmp_path)
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    """One flying node graph shared by the flight tests (starting it is the expensive part)."""
+    from harness import RosPeer
+
+    peer = RosPeer("test_peer_flight")
+    procs: list[NodeProcess] = []
+    try:
+        yield Flight(peer, procs, tmp_path_factory.mktemp("flight"))
+    finally:
+        for p in procs:
+            if p.running():
+                p.stop()
+        peer.close()
+
+
+def test_flight_25g_on_slot_1_estimated_then_released_and_80g_refused(flight):
+    f = flight
+    peer = f.peer
     assert set_slot(peer, 1).success  # no mass declared: the ESO must tell
     f.loads.wait_for(lambda m: slot(m, 1).duty > 0.5, 5.0, "sim sees slot 1 magnetised")
     r, t0 = f.attach([1], 0.025)
@@ -423,11 +441,11 @@ def test_flight_25g_on_slot_1_estimated_then_released_and_80g_refused(peer, proc
     f.loads.wait_for(lambda m: not sim_slot_held(m, 1) and slot(m, 1).duty == 0.0, 5.0,
                      "the load to fall in the sim")
     f.check_log()
-    f.sm.stop_clean()
 
 
-def test_flight_kill9_while_holding_loads_no_load_falls_and_state_matches_sim(peer, procs, tmp_path):
-    f = Flight(peer, procs, tmp_path)
+def test_flight_kill9_while_holding_loads_no_load_falls_and_state_matches_sim(flight):
+    f = flight
+    peer = f.peer
     assert set_slot(peer, 2, mass=0.035).success
     assert set_slot(peer, 6, mass=0.030).success
     f.loads.wait_for(lambda m: slot(m, 2).duty > 0.5 and slot(m, 6).duty > 0.5, 5.0, "magnets on")
@@ -437,9 +455,11 @@ def test_flight_kill9_while_holding_loads_no_load_falls_and_state_matches_sim(pe
     f.loads.wait_for(lambda m: sim_slot_held(m, 2) and sim_slot_held(m, 6), 5.0, "sim holds both")
     f.sm.kill9()
     f.states.clear()
-    sm2 = slot_manager(tmp_path, adoption_timeout_s=8.0).start()
-    procs.append(sm2)
+    f.loads.clear()
+    sm2 = slot_manager(f.tmp_path, adoption_timeout_s=8.0, use_sim_time=True).start()
+    f.procs.append(sm2)
     st = f.states.wait_for(lambda m: "adopted" in m.last_event, 15.0, "the restarted manager")
+    f.loads.wait_count(1, 10.0)  # the sim got the restarted manager's magnet command
     # Fly on with the restarted manager: a magnet that went off would drop its load within the
     # field decay (magnet.release_decay_s = 0.05 s) plus one step.
     f.wait_sim(0.3, timeout=120.0)
