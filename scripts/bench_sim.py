@@ -104,7 +104,7 @@ def bench_ros(seconds: float) -> float | None:
     cmds = {
         "sim": ["-p", "lockstep:=true", "-p", "publish_state:=true", "-p", "clock.publish:=true",
                 "-p", "initial.altitude_m:=1.0", "-p", "initial.hovering:=true"],
-        "attitude_controller": ["-p", "use_sim_time:=true", "-p", "scheduling.eso_every:=10"],
+        "attitude_controller": ["-p", "use_sim_time:=true"],
         "actuator_allocator": ["-p", "use_sim_time:=true"],
     }
     procs = []

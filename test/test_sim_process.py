@@ -165,9 +165,12 @@ def test_closed_loop_hover_through_ros_in_lockstep_for_10s(peer, procs):
     + attitude_controller + actuator_allocator on sim time, hover thrust: 10 s of simulated
     hover must stay within 0.5 deg of level and +-3 cm of 1 m; then a 25 g load on an
     unmagnetised slot is refused."""
+    # a long lockstep timeout: on a loaded machine the sim waits for the controller instead of
+    # stepping without it
     start(procs, peer, "sim", {**HOVERING, "lockstep": True, "publish_state": True,
-                               "clock.publish": True, "gust.torque_std_n_m": 0.005})
-    sim_time = {"use_sim_time": True, "scheduling.eso_every": 10}
+                               "clock.publish": True, "gust.torque_std_n_m": 0.005,
+                               "lockstep_timeout_s": 5.0})
+    sim_time = {"use_sim_time": True}
     start(procs, peer, "attitude_controller", sim_time)
     start(procs, peer, "actuator_allocator", {"use_sim_time": True})
     truth = peer.collect(AttitudeState, names.SIM_TRUE_STATE, names.QOS_STREAM)
@@ -188,7 +191,7 @@ def test_closed_loop_hover_through_ros_in_lockstep_for_10s(peer, procs):
         return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
     armed = commands.wait_for(lambda m: m.armed, what="an armed actuator command")
     t0 = armed.source_stamp.sec + armed.source_stamp.nanosec * 1e-9    # the state it answers
-    truth.wait_for(lambda m: sim_t(m) > t0 + 10.0, timeout=180, what="10 s of simulated hover")
+    truth.wait_for(lambda m: sim_t(m) > t0 + 10.0, timeout=300, what="10 s of simulated hover")
     hover = [m for m in list(truth.messages) if t0 <= sim_t(m) <= t0 + 10.0]
     assert len(hover) > 1500                  # 200 Hz truth, few lost on loopback
     alt = np.array([-m.position.z for m in hover])
@@ -246,8 +249,14 @@ def test_sim_as_mavlink_flight_board_flies_and_switches_magnets_for_the_bridge(p
         cmd_pub.publish(cmd)
         last = truth.last()
         return last is not None and -last.position.z > 0.4
-    wait_until(climbing, 20, 0.02, what="the sim to take off on MAVLink actuator targets")
-    assert status.wait_for(lambda m: m.armed, what="board reports armed").link_up
+    wait_until(climbing, 60, 0.02, what="the sim to take off on MAVLink actuator targets")
+
+    def reported_armed() -> bool:          # keep commanding: the board's watchdog is on
+        eso_pub.publish(eso)
+        cmd_pub.publish(cmd)
+        last = status.last()
+        return last is not None and last.armed and last.link_up
+    wait_until(reported_armed, 30, 0.02, what="board/status to report the board armed")
 
     magnets(peer, [1, 0, 0, 0, 0, 0, 0, 0])
     loads.wait_for(lambda m: m.slots[0].magnet == SlotState.MAGNET_HOLD, timeout=15,

@@ -18,7 +18,7 @@ magnets losing their field or the physics failing the hold.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np

@@ -83,6 +83,7 @@ class SimNode(Node):
         self.magnet_commands = 0
         self.lockstep_steps = 0
         self.lockstep_timeouts = 0
+        self.lockstep_superseded = 0
         self.poses_published = 0
         self.natnet_frames = 0
         self._diag_prev = (time.monotonic(), 0.0)
@@ -203,6 +204,17 @@ class SimNode(Node):
     # --- inputs ------------------------------------------------------------------------------
     def _on_actuators(self, msg: ActuatorCommand) -> None:
         self.commands_received += 1
+        gated = False
+        if self.p.lockstep:
+            # Only the command answering the state of the last step drives the next one; an
+            # older step's command (a predict-only tick arriving late) is superseded, so every
+            # step applies exactly one command and a closed-loop run is repeatable.
+            awaited = self._awaited_stamp
+            src = _from_time(msg.source_stamp)
+            if awaited is not None and src != 0.0 and src + 1e-9 < awaited:
+                self.lockstep_superseded += 1
+                return
+            gated = True
         demand = ActuatorDemand(tuple(msg.rotor_speed), tuple(msg.vane_angle), bool(msg.armed))
         if not self.sim.set_demand(demand):
             self.commands_rejected += 1
@@ -210,11 +222,8 @@ class SimNode(Node):
                 f"dropped actuator command {self.commands_received}: non-finite or mis-shaped "
                 f"(rotor {list(msg.rotor_speed)}, vanes {list(msg.vane_angle)})",
                 throttle_duration_sec=2.0)
-        if self.p.lockstep and self._awaiting_since is not None:
-            awaited = self._awaited_stamp
-            src = _from_time(msg.source_stamp)
-            if awaited is None or src == 0.0 or src + 1e-9 >= awaited:
-                self._lockstep_step()
+        if gated:
+            self._lockstep_step()
 
     def _on_magnets(self, msg: MagnetCommand) -> None:
         self.magnet_commands += 1
@@ -441,7 +450,8 @@ class SimNode(Node):
             "loads": len(sim.loads), "total_load_kg": f"{sim.payloads.total_load_kg:.3f}",
             "commands_received": self.commands_received, "commands_rejected": self.commands_rejected,
             "watchdog_trips": sim.watchdog_trips, "lockstep_steps": self.lockstep_steps,
-            "lockstep_timeouts": self.lockstep_timeouts, "mocap_frames": m.frames_captured,
+            "lockstep_timeouts": self.lockstep_timeouts,
+            "lockstep_superseded": self.lockstep_superseded, "mocap_frames": m.frames_captured,
             "mocap_dropped": m.frames_dropped, "mocap_untracked": m.frames_untracked,
             "poses_published": self.poses_published, "natnet_frames": self.natnet_frames,
             "battery_v": f"{sim.battery_voltage_v:.2f}", "last_event": self._last_event,
