@@ -383,3 +383,83 @@ def test_rc_channels_become_joy_mocap_is_forwarded_ned_and_statustext_is_logged(
         pump.board.statustext("magnet bank 12 V ok", mav.MAV_SEVERITY_WARNING)
     b.wait_log("board: magnet bank 12 V ok", 5.0)
     b.stop_clean()
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_closed_loop_hovers_through_mavlink(peer, procs):
+    """sim in board mode (the MAVLink flight-board stand-in, lockstep) + attitude_controller +
+    actuator_allocator + mavlink_bridge: arm through control/arm, take off with altitude hold to
+    1 m, then 2 s of simulated hover within 1 deg of level and +-5 cm; every
+    actuator target crossed the MAVLink link (board/status counts them, board reports armed)."""
+    from ductopus_interfaces.msg import AttitudeSetpoint, AttitudeState, BoardStatus
+    from std_srvs.srv import SetBool
+
+    port = _free_udp_port()
+
+    def start(exe, params, files=()):
+        n = NodeProcess(exe, params=params, params_files=files)
+        procs.append(n)
+        n.start().wait_discoverable(peer, 30.0)
+        return n
+
+    # lockstep: the sim advances one control period per actuator target that reaches its board
+    # over MAVLink, so the test means the same on a loaded CI box as on an idle one
+    start("sim", {"board.mode": "mavlink", "board.connection": f"udpin:127.0.0.1:{port}",
+                  "lockstep": True, "publish_state": True, "clock.publish": True},
+          [CONFIG / "sim.yaml"])
+    start("mavlink_bridge", {"link.connection": f"udpout:127.0.0.1:{port}",
+                             "diagnostics_rate_hz": 10.0}, [CONFIG / "mavlink_bridge.yaml"])
+    start("attitude_controller", {"use_sim_time": True, "scheduling.eso_every": 10},
+          [CONFIG / "attitude_controller.yaml"])
+    start("actuator_allocator", {"use_sim_time": True}, [CONFIG / "actuator_allocator.yaml"])
+    truth = peer.collect(AttitudeState, names.SIM_TRUE_STATE, names.QOS_STREAM)
+    status = status_collector(peer)
+    status.wait_for(lambda m: m.link_up, 20.0, "bridge sees the sim's board")
+    wait_bridge_saw_mode(peer, 0)  # the controller's DISARMED, before arming
+
+    sp = AttitudeSetpoint()
+    sp.thrust_mode = AttitudeSetpoint.THRUST_ALTITUDE
+    sp.altitude = 1.0
+    from ductopus_ros.core.params import VehicleParams
+    sp.thrust = VehicleParams().hover_thrust_n
+    pub = peer.publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
+    wait_until(lambda: pub.get_subscription_count() > 0, 10, what="controller subscribed")
+    pub.publish(sp)
+    req = SetBool.Request()
+    req.data = True
+    wait_until(lambda: peer.call(SetBool, names.ARM, req).success, 20, 0.1,
+               what="control/arm accepted")
+    try:
+        status.wait_for(lambda m: m.armed, 30.0, "the board armed over MAVLink")
+    except TimeoutError:
+        for n in procs:
+            print(n.exe, n.log()[-2500:])
+        raise
+
+    def sim_t(m) -> float:
+        return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+    try:
+        up = truth.wait_for(lambda m: -m.position.z > 0.9, 120.0, "take-off to 1 m")
+    except TimeoutError:
+        alts = [-m.position.z for m in list(truth.messages)]
+        print("max altitude", max(alts) if alts else None, "last status", status.last())
+        for n in procs:
+            print("=====", n.exe, n.log()[-2000:])
+        raise
+    t0 = sim_t(up) + 1.0  # settle
+    truth.wait_for(lambda m: sim_t(m) > t0 + 2.0, 120.0, "2 s of simulated hover")
+    hover = [m for m in list(truth.messages) if t0 <= sim_t(m) <= t0 + 2.0]
+    assert len(hover) > 200
+    alt = np.array([-m.position.z for m in hover])
+    tilt = np.degrees(np.array([max(abs(m.roll), abs(m.pitch)) for m in hover]))
+    assert np.all(np.abs(alt - 1.0) < 0.05), f"altitude {alt.min():.3f}..{alt.max():.3f} m"
+    assert tilt.max() < 1.0, f"tilt up to {tilt.max():.2f} deg"
+    st = status.last()
+    assert st.link_up and st.armed and st.actuator_frames_sent > 600 and st.bad_frames == 0
+    for node in procs[::-1]:
+        node.stop_clean()
