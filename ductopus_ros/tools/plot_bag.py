@@ -271,11 +271,11 @@ def _mark(ax: Any, events: Sequence[Event], stages: Sequence[Stage], label: bool
         if label:
             ax.text((s.start + s.end) / 2, 1.02, s.name, transform=ax.get_xaxis_transform(),
                     ha="center", va="bottom", fontsize=7)
-    for e in events:
+    for i, e in enumerate(events):
         ax.axvline(e.t, color="k", ls="--", lw=0.8)
-        if label:
-            ax.text(e.t, 0.97, " " + e.text, transform=ax.get_xaxis_transform(), fontsize=7,
-                    va="top", ha="left")
+        if label:  # staggered so that close events do not overwrite each other's label
+            ax.text(e.t, 0.97 - 0.1 * (i % 2), " " + e.text, transform=ax.get_xaxis_transform(),
+                    fontsize=7, va="top", ha="left")
 
 
 def _save(fig: Any, out_dir: Path, name: str) -> list[Path]:
@@ -305,7 +305,7 @@ def plot(data: FlightData, stages: Sequence[Stage], events: Sequence[Event],
         ax.set_ylabel(f"{a} (deg)")
         ax.grid(alpha=0.3)
         _mark(ax, events, stages, label=(i == 0))
-    axes[0].legend(loc="upper right", fontsize=8)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper right", fontsize=8, ncol=2)
     axes[-1].set_xlabel("time (s)")
     fig.suptitle("Attitude tracking: desired (blue) vs actual (red)", y=1.0)
     written += _save(fig, out_dir, "attitude")
@@ -343,15 +343,24 @@ def plot(data: FlightData, stages: Sequence[Stage], events: Sequence[Event],
     if len(slots):
         axes[2].plot(slots.time, 1000 * slots.arr("estimated"), color="tab:green",
                      label="estimated from ESO (slots/state)")
+    if len(data.loads):
+        # the estimate's start-up transient must not squash the loads into a flat line
+        top = 1000 * float(np.nanmax(data.loads.arr("total")))
+        axes[2].set_ylim(-0.2 * top - 20, 1.4 * top + 20)
     if len(data.eso) and np.isfinite(data.eso.arr("estimated_mass")).any():
-        axes[2].plot(et, 1000 * data.eso.arr("estimated_mass"), color="tab:purple", lw=0.8,
-                     label="altitude-ESO total mass")
+        twin = axes[2].twinx()   # the vehicle's total mass (kg) is on another scale than loads
+        twin.plot(et, data.eso.arr("estimated_mass"), color="tab:purple", lw=0.8,
+                  label="altitude-ESO total mass (right, kg)")
+        twin.set_ylabel("total mass (kg)", color="tab:purple")
+        handles, labels = axes[2].get_legend_handles_labels()
+        h2, l2 = twin.get_legend_handles_labels()
+        axes[2].legend(handles + h2, labels + l2, loc="upper left", fontsize=8)
     axes[2].set_ylabel("load mass (g)")
     axes[2].set_xlabel("time (s)")
     for i, ax in enumerate(axes):
         ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="upper right", fontsize=8)
+        if ax.get_legend_handles_labels()[0] and ax.get_legend() is None:
+            ax.legend(loc="upper left", fontsize=8)
         _mark(ax, events, stages, label=(i == 0))
     fig.suptitle("ESO disturbance and estimated load", y=1.0)
     written += _save(fig, out_dir, "eso")
