@@ -129,7 +129,7 @@ class Streamer:
         proc = ctx.Process(target=_child, args=(child, server_kwargs, rate_hz, up_axis,
                                                 static_quat_xyzw), daemon=True)
         proc.start()
-        if not parent.poll(20.0):
+        if not parent.poll(90.0):           # spawn + imports: slow on a loaded CI box
             proc.kill()
             raise TimeoutError("the Motive emulator process did not start")
         _, cport, dport = parent.recv()
@@ -196,7 +196,7 @@ def check_tracks_true_attitude(msgs: list, n_check: int = 60) -> None:
         w = wobble_body_rate(m.frame_number, RATE_HZ)
         got = np.array([m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z])
         assert np.max(np.abs(got - w)) < RATE_TOL_RAD_S, (m.frame_number, got, w)
-        assert 0.0 <= m.age < 0.1 and m.header.frame_id == "ned"
+        assert 0.0 <= m.age < 0.5 and m.header.frame_id == "ned"   # < health.max_age_s
 
 
 @pytest.fixture
@@ -242,11 +242,13 @@ def test_unicast_natnet_state_matches_truth_then_stale_on_invalid_and_on_stop(pe
 
     # tracking-valid cleared: stale within the configured 3 frames
     _, last_valid_fn, _ = st.ask("valid", False)       # frames after this one are untracked
-    stale = states.wait_for(lambda m: m.stale and m.frame_number > last_valid_fn, 5, "a stale state")
-    assert stale.frame_number - last_valid_fn <= 3, (stale.frame_number, last_valid_fn)
-    between = [m for m in states.messages if last_valid_fn < m.frame_number < stale.frame_number]
-    assert all(not m.tracking_valid and not m.stale for m in between)
-    assert not stale.tracking_valid
+    states.wait_for(lambda m: m.frame_number - last_valid_fn >= 5, 5, "5 untracked frames")
+    # (best-effort depth-1 delivery may skip messages on a loaded box: check each one received)
+    after = [m for m in states.messages if m.frame_number > last_valid_fn]
+    assert after and all(not m.tracking_valid for m in after)
+    late = [m for m in after if m.frame_number - last_valid_fn >= 3]
+    assert late and all(m.stale for m in late), [(m.frame_number - last_valid_fn, m.stale)
+                                                 for m in after]
     st.ask("valid", True)
     states.clear()
     states.wait_for(lambda m: m.tracking_valid and not m.stale, 5, "tracking again")

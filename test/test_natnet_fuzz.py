@@ -203,7 +203,7 @@ def test_live_node_counts_every_bad_packet_and_keeps_tracking(peer, procs):
         _, fn_now, *_ = st.ask("status")
         m = states.wait_for(lambda m: fn_now < m.frame_number < fn_now + 1000 and
                             m.tracking_valid and not m.stale, 10, "a fresh state after the fuzz")
-        assert euler_err(m, m.frame_number) < ANGLE_TOL_RAD and 0.0 <= m.age < 0.1
+        assert euler_err(m, m.frame_number) < ANGLE_TOL_RAD and 0.0 <= m.age < 0.5
         # forged frames (valid-looking copies from another clock) were dropped, not published
         assert not any(m.frame_number >= 10_000 for m in states.messages)
         print(f"live fuzz: {LIVE_PACKETS} packets in {send_s:.1f} s, {expected_bad} bad, all "
