@@ -7,6 +7,6 @@
   ros__parameters:
     compensate_airspeed: true    # divide vane demand by (mean W^2 / W_ref^2) so vane torque is thrust-independent
     airspeed_factor_min: 0.05    # floor of that factor (near idle the vanes saturate instead)
-    wrench_timeout_s: 0.05       # no control/wrench for 50 ms -> zero rotor commands (watchdog)
-    mode_timeout_s: 0.25         # no control/eso for 250 ms -> treated as disarmed
+    wrench_timeout_s: 0.2        # no control/wrench for 200 ms (a dead controller) -> zero rotor commands
+    mode_timeout_s: 0.5          # no control/eso for 500 ms -> treated as disarmed
     watchdog_rate_hz: 50.0       # zero commands are repeated at this rate while timed out

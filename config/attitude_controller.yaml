@@ -16,9 +16,10 @@
       # Bandwidth tuning (Gao 2003): k_p = w_c^2, k_d = 2 w_c; ESO poles at exp(-w_o h).
       # Tuned on the roll-axis model (20 ms servo lag, 860 unit/s slew, 120 Hz mocap, 5 ms latency,
       # 1e-4 rad mocap noise) and checked in the 6-DOF core simulator on the 25/35/45/65 g attach
-      # sequence; w_c is bounded by the servo lag/slew. With much noisier mocap use w_o = 3-4 w_c.
+      # sequence at mocap noise 1e-4 and 1e-3 rad; w_c is bounded by the servo lag/slew, w_o by
+      # the mocap noise (faster observers turn it into torque noise that eats the servo slew).
       w_c_rad_s: [10.0, 10.0, 6.0]
-      w_o_rad_s: [50.0, 50.0, 30.0]      # must be >= w_c (rejected otherwise); 5 x w_c
+      w_o_rad_s: [40.0, 40.0, 24.0]      # must be >= w_c (rejected otherwise); 4 x w_c
       b0_scale: [1.0, 1.0, 1.0]          # b0 = scale / inertia (body.inertia_kg_m2)
       discretization: current            # current (paper: exact ZOH + current correction) | euler
       actuator_model: true               # ESO input = achieved torque through the servo/rotor lag model

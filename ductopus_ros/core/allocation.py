@@ -25,8 +25,12 @@ computed from the commanded rotor speeds (floored at ``airspeed_factor_min`` so 
 saturate instead of dividing by ~0). Without compensation the attitude loop gain would change with
 thrust (payload mass) and the ESO would have to absorb the difference as disturbance.
 
-The achieved wrench is computed with :func:`actuator_model.wrench_from_actuators`, the very model
-the simulator's plant uses, so what the controller's ESO is told equals what the model produces.
+The achieved wrench is the model of :mod:`actuator_model`, the very model the simulator's plant
+uses, so what the controller's ESO is told equals what the model produces. For speed (this runs
+every tick) its coefficients - :func:`actuator_model.vane_moment_matrix`, the rotor coefficients
+and the inverse of the paper's 2x2 matrix of :func:`actuator_model.rotor_speed_sq_for` - are
+read once into floats; test_allocation.py checks the result against
+:func:`actuator_model.wrench_from_actuators` to 1e-12.
 Disarmed: rotors 0, vanes 0, achieved wrench 0.
 """
 from __future__ import annotations
@@ -36,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .actuator_model import airspeed_factor, rotor_speed_sq_for, wrench_from_actuators
+from .actuator_model import airspeed_factor, rotor_speed_sq_for, vane_moment_matrix
 from .params import VehicleParams, spec
 
 # Mirrors of ductopus_interfaces/ActuatorCommand SAT_* constants (a test keeps them equal).
@@ -60,9 +64,9 @@ class AllocatorConfig:
     airspeed_factor_min: float = spec(0.05, "1", "floor of the airspeed factor used for "
                                       "compensation (near idle the vanes saturate instead)",
                                       lo=0.001, hi=1.0)
-    wrench_timeout_s: float = spec(0.05, "s", "no control/wrench for this long -> rotors zero "
+    wrench_timeout_s: float = spec(0.2, "s", "no control/wrench for this long -> rotors zero "
                                    "(node watchdog)", lo=0.001, hi=5.0)
-    mode_timeout_s: float = spec(0.25, "s", "no control/eso (controller mode) for this long -> "
+    mode_timeout_s: float = spec(0.5, "s", "no control/eso (controller mode) for this long -> "
                                  "treated as disarmed (node)", lo=0.001, hi=5.0)
     watchdog_rate_hz: float = spec(50.0, "Hz", "rate of the watchdog that publishes zero commands "
                                    "while the wrench stream is missing (node)", lo=1.0, hi=1000.0)
@@ -93,6 +97,12 @@ class Allocator:
         self._s_max = r.speed_max_rad_s ** 2
         self.thrust_min_n = (self._ct1 + self._ct2) * self._s_min
         self.thrust_max_n = (self._ct1 + self._ct2) * self._s_max
+        # the paper's 2x2 system, inverted once (columns: unit thrust, unit yaw torque)
+        c0 = rotor_speed_sq_for(1.0, 0.0, r)
+        c1 = rotor_speed_sq_for(0.0, 1.0, r)
+        self._inv = (float(c0[0]), float(c1[0]), float(c0[1]), float(c1[1]))
+        self._vm = tuple(float(x) for x in vane_moment_matrix(vehicle.vane).ravel())
+        self._wref2 = float(vehicle.vane.hover_speed_ref_rad_s) ** 2
 
     def set_config(self, config: AllocatorConfig) -> None:
         self.config = config
@@ -140,21 +150,22 @@ class Allocator:
             tz, sat = y_lo, sat | SAT_YAW
         elif tz > y_hi:
             tz, sat = y_hi, sat | SAT_YAW
-        w_sq = rotor_speed_sq_for(thrust, tz, vehicle.rotor)
-        w_sq = np.clip(w_sq, self._s_min, self._s_max)   # rounding only; the range above is exact
-        w = np.sqrt(w_sq)
-        tol = 1e-9 * self._s_max
-        if w_sq[0] <= self._s_min + tol or w_sq[0] >= self._s_max - tol:
+        i00, i01, i10, i11 = self._inv
+        s_min, s_max = self._s_min, self._s_max
+        a = min(max(i00 * thrust + i01 * tz, s_min), s_max)   # W1^2 (clip: rounding only;
+        b = min(max(i10 * thrust + i11 * tz, s_min), s_max)   # the ranges above are exact)
+        tol = 1e-9 * s_max
+        if a <= s_min + tol or a >= s_max - tol:
             sat |= SAT_ROTOR1
-        if w_sq[1] <= self._s_min + tol or w_sq[1] >= self._s_max - tol:
+        if b <= s_min + tol or b >= s_max - tol:
             sat |= SAT_ROTOR2
 
         # 1. roll/pitch from the vanes (clipped per pair), airspeed-compensated if configured.
         vane = vehicle.vane
-        scale = 1.0
-        if vane.airspeed_scaling and self.config.compensate_airspeed:
-            scale = max(airspeed_factor(w, vane), self.config.airspeed_factor_min)
-        gain = vane.c_m_delta * scale
+        scale = 0.5 * (a + b) / self._wref2 if vane.airspeed_scaling else 1.0
+        comp = max(scale, self.config.airspeed_factor_min) if (
+            vane.airspeed_scaling and self.config.compensate_airspeed) else 1.0
+        gain = vane.c_m_delta * comp
         dx = tx / gain
         dy = ty / gain
         lim = vane.deflection_max
@@ -166,10 +177,17 @@ class Allocator:
             dy, sat = lim, sat | SAT_PITCH
         elif dy < -lim:
             dy, sat = -lim, sat | SAT_PITCH
-        delta = np.array([-dx, -dy, dx, dy])
+        d1, d2, d3, d4 = -dx, -dy, dx, dy
 
-        achieved = wrench_from_actuators(w, delta, vehicle.rotor, vane)
-        return AllocationResult(w, delta, achieved.thrust_n, achieved.torque_n_m, sat, True)
+        # achieved wrench: actuator_model's effectiveness, in floats
+        m = self._vm
+        tau_x = (m[0] * d1 + m[1] * d2 + m[2] * d3 + m[3] * d4) * scale
+        tau_y = (m[4] * d1 + m[5] * d2 + m[6] * d3 + m[7] * d4) * scale
+        tau_z = (m[8] * d1 + m[9] * d2 + m[10] * d3 + m[11] * d4) * scale \
+            + self._cm1 * a + self._cm2 * b
+        t_ach = self._ct1 * a + self._ct2 * b
+        return AllocationResult(np.array((math.sqrt(a), math.sqrt(b))), np.array((d1, d2, d3, d4)),
+                                t_ach, np.array((tau_x, tau_y, tau_z)), sat, True)
 
     def roll_pitch_authority_n_m(self, thrust_n: float | None = None) -> float:
         """Largest roll/pitch torque the vanes give at a thrust (default: hover) and zero yaw, N m."""

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -69,11 +70,12 @@ def _pid_defaults(w: tuple[float, ...], a: float = 0.5) -> tuple[tuple[float, ..
 # Defaults: tuned on the roll-axis model of simulate_roll_load_step (servo 20 ms lag + 860 unit/s
 # slew, 120 Hz mocap with 5 ms latency and 1e-4 rad noise, 30 Hz rate filter) by a sweep over the
 # 65 g attach (scripts/bench_control.py --sweep), then checked in the 6-DOF core simulator
-# (core/simulator.py) on the paper's 25/35/45/65 g sequence: w_c = 14, w_o = 70 is best on the
-# axis model but limit-cycles in the full simulator; w_c = 10, w_o = 5 w_c keeps margin (servo
-# lag and slew bound w_c; faster observers turn mocap noise into torque noise that eats the slew).
+# (core/simulator.py) on the paper's 25/35/45/65 g sequence at mocap noise 1e-4 and 1e-3 rad:
+# w_c = 10, w_o = 4 w_c meets peak <= 3 deg / recovery <= 1 s at both noise levels. Faster
+# observers (w_o = 5..7 w_c) are better on the axis model at low noise but turn 1e-3 rad mocap
+# noise into torque noise that eats the servo slew (limit cycles); w_c is bounded by the servo.
 _W_C = (10.0, 10.0, 6.0)
-_W_O = (50.0, 50.0, 30.0)
+_W_O = (40.0, 40.0, 24.0)
 _PID_KP, _PID_KD, _PID_KI = _pid_defaults((10.0, 10.0, 5.0))
 
 
@@ -203,11 +205,10 @@ class StateSample:
     valid: bool = True
 
     def finite(self) -> bool:
-        return (math.isfinite(self.stamp_s) and math.isfinite(self.roll)
-                and math.isfinite(self.pitch) and math.isfinite(self.yaw)
-                and all(math.isfinite(v) for v in self.rate_frd)
-                and all(math.isfinite(v) for v in self.position_ned)
-                and all(math.isfinite(v) for v in self.velocity_ned))
+        # One sum: NaN and inf propagate through it (and values near 1e308 overflow: garbage too).
+        r, p, v = self.rate_frd, self.position_ned, self.velocity_ned
+        return math.isfinite(self.stamp_s + self.roll + self.pitch + self.yaw + r[0] + r[1] + r[2]
+                             + p[0] + p[1] + p[2] + v[0] + v[1] + v[2])
 
 
 @dataclass(frozen=True)
@@ -237,9 +238,9 @@ class Setpoint:
         return self.thrust_mode in (THRUST_DIRECT, THRUST_ALTITUDE)
 
 
-@dataclass(frozen=True)
-class EsoSnapshot:
-    """The per-axis signals published on control/eso (arrays indexed roll, pitch, yaw)."""
+class EsoSnapshot(NamedTuple):
+    """The per-axis signals published on control/eso (arrays indexed roll, pitch, yaw).
+    A NamedTuple (immutable, cheap to build every tick)."""
 
     mode: int
     controller: int
@@ -259,9 +260,8 @@ class EsoSnapshot:
     rejected_inputs: int
 
 
-@dataclass(frozen=True)
-class ControlOutput:
-    """What one step demands: thrust along body -z (N) and body FRD torque (N m)."""
+class ControlOutput(NamedTuple):
+    """What one step demands: thrust along body -z (N) and body FRD torque (N m). Immutable."""
 
     thrust_n: float
     torque_frd: np.ndarray
@@ -293,6 +293,7 @@ class AttitudeController:
         self._last_meas_arrival_s: float | None = None
         self._last_rejected_reason = ""
         self._setpoint = Setpoint(thrust_n=0.0)
+        self._setpoint_raw: Setpoint | None = None
         self._torque_cmd = [0.0, 0.0, 0.0]      # last (limited) torque demand
         self._torque_req = [0.0, 0.0, 0.0]      # last demand before limits
         self._thrust_cmd = 0.0
@@ -462,8 +463,9 @@ class AttitudeController:
         return True
 
     def _accept_setpoint(self, sp: Setpoint) -> None:
-        if sp is self._setpoint:
+        if sp is self._setpoint_raw:      # the same object as last step: already accepted
             return
+        self._setpoint_raw = sp
         if not sp.finite():
             self.rejected_inputs += 1
             self._last_rejected_reason = "setpoint with NaN/inf or unknown thrust mode"
@@ -552,8 +554,13 @@ class AttitudeController:
             if sp.thrust_mode == THRUST_ALTITUDE and last_m is not None:
                 tilt_cos = math.cos(last_m.roll) * math.cos(last_m.pitch)
                 if not self._alt.active:
+                    # Bumpless start: from the thrust flying now, or (just armed, nothing applied
+                    # yet) the setpoint's thrust, else hover thrust - never from 0 in the air.
+                    start = thrust_applied if thrust_applied > 0.0 else (
+                        sp.thrust_n if sp.thrust_n > 0.0 else self.vehicle.hover_thrust_n)
                     self._alt.reset(-last_m.position_ned[2], -last_m.velocity_ned[2],
-                                    thrust_applied * tilt_cos)
+                                    start * tilt_cos)
+                    thrust_applied = start
                 alt_meas = -meas.position_ned[2] if meas is not None else None
                 thrust = self._alt.update(h, alt_meas, thrust_applied * tilt_cos, sp.altitude_m,
                                           sp.climb_rate_m_s, tilt_cos)
@@ -630,7 +637,7 @@ class AxisLoopResult:
     peak_deviation_deg: float
     recovery_time_s: float           # after the step, until |roll| stays below recovery_band
     iae_rad_s: float                 # integral of |roll| from the step to the end
-    tick_times_s: np.ndarray         # compute time of each controller step
+    tick_times_s: np.ndarray         # CPU time of each AttitudeController.step (time_ticks)
 
 
 def simulate_roll_load_step(vehicle: VehicleParams, config: ControllerConfig, *,
@@ -698,13 +705,13 @@ def simulate_roll_load_step(vehicle: VehicleParams, config: ControllerConfig, *,
         if pending and t + 1e-12 >= pending[0][0]:
             meas = pending.pop(0)[1]
         if meas is not None or t + 1e-12 >= next_tick:
-            t0 = _time.perf_counter() if time_ticks else 0.0
+            t0 = _time.thread_time_ns() if time_ticks else 0
             out = ctl.step(t, meas, sp, achieved)
+            if time_ticks:
+                ticks.append((_time.thread_time_ns() - t0) * 1e-9)
             if not armed and meas is not None:
                 armed = ctl.arm(t)[0]
             res = allocator.allocate(out.thrust_n, out.torque_frd, out.mode in (MODE_ARMED, MODE_FAILSAFE))
-            if time_ticks:
-                ticks.append(_time.perf_counter() - t0)
             achieved = (res.thrust_n, res.torque_frd)
             vane_cmd = res.vane_angle
             if t + 1e-12 >= next_tick:

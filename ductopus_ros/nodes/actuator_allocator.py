@@ -26,6 +26,7 @@ from ductopus_interfaces.msg import ActuatorCommand, EsoState
 
 from .. import names, node_util
 from ..core.allocation import AllocationResult, Allocator, AllocatorConfig
+from .attitude_controller import RobustExecutor
 
 OK, WARN, ERROR = 0, 1, 2
 FLYING_MODES = (EsoState.MODE_ARMED, EsoState.MODE_FAILSAFE)
@@ -162,7 +163,7 @@ class ActuatorAllocatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return node_util.run(ActuatorAllocatorNode, args=args)
+    return node_util.run(ActuatorAllocatorNode, RobustExecutor, args=args)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ Thin wiring around :class:`ductopus_ros.core.controller.AttitudeController`:
 """
 from __future__ import annotations
 
+import array
 import gc
 import math
 import threading
@@ -29,12 +30,14 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import SetBool, Trigger
 
 from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState, EsoState
 
 from .. import names, node_util
+from ..core import params as P
 from ..core.controller import (
     MODE_ARMED, MODE_DISARMED, MODE_EMERGENCY, MODE_FAILSAFE, MODE_NAMES, AttitudeController,
     ControlOutput, ControllerConfig, SchedulingConfig, Setpoint, StateSample,
@@ -42,6 +45,36 @@ from ..core.controller import (
 
 OK, WARN, ERROR = 0, 1, 2
 BODY_FRAME = "frd"
+
+
+class RobustExecutor(SingleThreadedExecutor):
+    """A single-threaded executor whose spin survives a failed message take.
+
+    rclpy turns a message it cannot convert (or a signal landing inside the conversion, which
+    happens on SIGINT under load: ros/joint_state_publisher#117) into a RuntimeError raised out of
+    spin_once, which would kill the node. Here: during shutdown it ends the spin cleanly; otherwise
+    the message is dropped, counted and logged, and the node keeps running.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.take_failures = 0
+
+    def spin(self) -> None:
+        while self.context.ok():
+            try:
+                self.spin_once()
+            except RuntimeError as exc:
+                if not self.context.ok():
+                    break
+                self.take_failures += 1
+                for node in self.get_nodes():
+                    node.get_logger().error(f"dropped an input rclpy could not take: {exc}",
+                                            throttle_duration_sec=2.0)
+
+
+def _plain(value):
+    return list(value) if isinstance(value, (array.array, np.ndarray)) else value
 
 
 def _stamp_s(stamp) -> float:
@@ -85,8 +118,7 @@ class AttitudeControllerNode(Node):
                                  names.QOS_STREAM)
         self.create_service(SetBool, names.ARM, self._on_arm)
         self.create_service(Trigger, names.EMERGENCY_STOP, self._on_estop)
-        node_util.on_dataclass_change(self, ControllerConfig, "", self._apply_config)
-        self.add_on_set_parameters_callback(self._check_scheduling)
+        self.add_on_set_parameters_callback(self._on_parameters)
         self.create_timer(1.0 / self.sched.diagnostics_rate_hz, self._diagnostics)
 
         self._stop = threading.Event()
@@ -112,24 +144,38 @@ class AttitudeControllerNode(Node):
             f"({self.config.failsafe.stale_after_s * 1e3:.0f} ms)")
 
     # --- parameters -------------------------------------------------------------------------
-    def _apply_config(self, config: ControllerConfig) -> None:
-        with self._lock:
-            self.core.set_config(config)
-            self.config = config
-        self.get_logger().info(f"parameters applied ({config.controller_type})")
+    def _read(self, cls, prefix: str, overrides: dict):
+        """Current parameters + overrides as a validated dataclass. Array parameters set over the
+        parameter service arrive as array('d'); they are turned into lists first."""
+        flat = {k: _plain(self.get_parameter(k).value) for k in P.to_flat(cls(), prefix)}
+        flat.update({k: _plain(v) for k, v in overrides.items()})
+        return P.from_flat(cls, {k[len(prefix):]: v for k, v in flat.items()})
 
-    def _check_scheduling(self, changes: list) -> SetParametersResult:
-        for p in changes:
-            if p.name in ("scheduling.mode", "scheduling.gc_control") and \
-                    p.value != getattr(self.sched, p.name.split(".", 1)[1]):
+    def _on_parameters(self, changes: list) -> SetParametersResult:
+        """Validate a run-time change; apply a good one without a jump, reject a bad one with
+        the reason (negative or NaN bandwidth, w_o below w_c, unknown controller type...)."""
+        ctl_keys = set(P.to_flat(ControllerConfig()))
+        ctl = {p.name: p.value for p in changes if p.name in ctl_keys}
+        sch = {p.name: p.value for p in changes if p.name.startswith("scheduling.")}
+        for name in ("scheduling.mode", "scheduling.gc_control"):
+            if name in sch and sch[name] != getattr(self.sched, name.split(".", 1)[1]):
                 return SetParametersResult(
-                    successful=False, reason=f"{p.name} is read-only at run time: restart the node")
-        mine = {p.name: p.value for p in changes if p.name.startswith("scheduling.")}
-        if mine:
-            try:
-                sched = node_util.read_dataclass(self, SchedulingConfig, "scheduling.", mine)
-            except node_util.P.ParameterError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
+                    successful=False, reason=f"{name} is read-only at run time: restart the node")
+        if any(p.name.startswith(("body.", "rotor.", "vane.", "slots.", "magnet.")) for p in changes):
+            return SetParametersResult(
+                successful=False, reason="vehicle parameters are read-only at run time: restart the node")
+        try:
+            config = self._read(ControllerConfig, "", ctl) if ctl else None
+            sched = self._read(SchedulingConfig, "scheduling.", sch) if sch else None
+        except P.ParameterError as exc:
+            self.get_logger().warning(f"rejected parameter change: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        if config is not None:
+            with self._lock:
+                self.core.set_config(config)
+                self.config = config
+            self.get_logger().info(f"parameters applied: {', '.join(sorted(ctl))}")
+        if sched is not None:
             self.sched = sched
             if self._timer is not None:
                 self._timer.cancel()
@@ -347,7 +393,7 @@ class AttitudeControllerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return node_util.run(AttitudeControllerNode, args=args)
+    return node_util.run(AttitudeControllerNode, RobustExecutor, args=args)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,238 @@
+"""attitude_controller + actuator_allocator as real processes over DDS: arming, failsafe,
+emergency stop, bad input, bad parameters, a killed controller."""
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import pytest
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters
+from std_srvs.srv import SetBool, Trigger
+
+from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState, EsoState
+from ductopus_ros import names
+from harness import CONFIG, NodeProcess, wait_until
+
+STATE_RATE_HZ = 120.0
+
+
+class StateStream:
+    """Publishes a level, valid AttitudeState at 120 Hz from a thread (the mocap stand-in), and a
+    hover setpoint at 12 Hz (a setpoint source such as teleop or the scenario runner)."""
+
+    def __init__(self, peer, setpoint: bool = True) -> None:
+        self.peer = peer
+        self.pub = peer.publisher(AttitudeState, names.STATE, names.QOS_STREAM)
+        self.sp_pub = peer.publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE) \
+            if setpoint else None
+        self.setpoint = _hover_setpoint()
+        self.stamps: list = []
+        self.last_publish = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        period = 1.0 / STATE_RATE_HZ
+        deadline = time.monotonic()
+        while not self._stop.is_set():
+            m = AttitudeState()
+            m.header.stamp = self.peer.node.get_clock().now().to_msg()
+            m.header.frame_id = "ned"
+            m.orientation.w = 1.0
+            m.position.z = -1.0
+            m.tracking_valid = True
+            self.pub.publish(m)
+            self.stamps.append(m.header.stamp)
+            self.last_publish = time.monotonic()
+            if self.sp_pub is not None and len(self.stamps) % 10 == 1:
+                self.sp_pub.publish(self.setpoint)
+            deadline += period
+            self._stop.wait(max(deadline - time.monotonic(), 0.0))
+
+    def start(self) -> "StateStream":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+@pytest.fixture
+def graph(peer, procs):
+    ctl = NodeProcess("attitude_controller", params_files=[CONFIG / "attitude_controller.yaml"])
+    alloc = NodeProcess("actuator_allocator", params_files=[CONFIG / "actuator_allocator.yaml"])
+    procs.extend([ctl.start(), alloc.start()])
+    ctl.wait_discoverable(peer, 60)    # the shared 2-core box can be slow to start nodes
+    alloc.wait_discoverable(peer, 60)
+    acts = peer.collect(ActuatorCommand, names.ACTUATORS, names.QOS_STREAM)
+    esos = peer.collect(EsoState, names.ESO, names.QOS_STREAM)
+    sp_pub = peer.publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
+    yield ctl, alloc, acts, esos, sp_pub
+    for p in (ctl, alloc):
+        if p.running():
+            p.stop_clean(30.0)   # shutdown can take seconds on the loaded shared box
+
+
+def _first_after(collector, start: int, predicate, timeout: float, what: str) -> int:
+    """Index of the first message at or after ``start`` matching ``predicate``."""
+    def find():
+        for i, m in enumerate(collector.messages[start:], start):
+            if predicate(m):
+                return i + 1          # +1: index 0 must count as found
+        return None
+    return wait_until(find, timeout, 0.005, what) - 1
+
+
+def _hover_setpoint(thrust: float = 15.6) -> AttitudeSetpoint:
+    sp = AttitudeSetpoint()
+    sp.thrust = thrust
+    sp.thrust_mode = AttitudeSetpoint.THRUST_DIRECT
+    return sp
+
+
+def _arm(peer, esos) -> None:
+    esos.wait_for(lambda m: m.mode == EsoState.MODE_DISARMED, 10, "controller running")
+    resp = wait_until(lambda: (lambda r: r if r.success else None)(
+        peer.call(SetBool, names.ARM, SetBool.Request(data=True))), 10, 0.05, "arm accepted")
+    assert "armed" in resp.message
+
+
+def test_arm_refused_without_fresh_state(peer, graph) -> None:
+    _, _, acts, _, _ = graph
+    resp = peer.call(SetBool, names.ARM, SetBool.Request(data=True))
+    assert not resp.success
+    assert "no valid state" in resp.message
+    acts.wait_count(3)
+    assert not any(m.armed for m in acts.messages)
+    assert all(m.rotor_speed[0] == 0.0 and m.rotor_speed[1] == 0.0 for m in acts.messages)
+
+
+def test_arm_accepted_with_state_streaming_and_commands_trace_the_state(peer, graph) -> None:
+    _, _, acts, esos, sp_pub = graph
+    stream = StateStream(peer).start()
+    try:
+        sp_pub.publish(_hover_setpoint())
+        _arm(peer, esos)
+        armed = acts.wait_for(lambda m: m.armed and m.rotor_speed[0] > 500.0, 10,
+                              "armed command at hover speed")
+        assert armed.thrust_achieved == pytest.approx(15.6, rel=1e-6)
+        sent = {(s.sec, s.nanosec) for s in list(stream.stamps)}
+        # source_stamp carries the state sample's stamp through wrench -> command
+        assert (armed.source_stamp.sec, armed.source_stamp.nanosec) in sent
+    finally:
+        stream.stop()
+
+
+def test_stopping_the_state_stream_enters_failsafe_within_the_configured_frames(peer, graph) -> None:
+    _, _, acts, esos, sp_pub = graph
+    stream = StateStream(peer).start()
+    sp_pub.publish(_hover_setpoint())
+    _arm(peer, esos)
+    acts.wait_for(lambda m: m.armed, 10, "armed command")
+    esos.clear()
+    stream.stop()
+    stopped = stream.last_publish
+    fs = esos.wait_for(lambda m: m.mode == EsoState.MODE_FAILSAFE, 5, "FAILSAFE")
+    idx = esos.messages.index(fs)
+    delay = esos.times[idx] - stopped
+    # 3 frames at 120 Hz = 25 ms, plus one 5 ms tick and DDS/scheduling on a loaded box
+    assert delay < 0.25, f"FAILSAFE {delay * 1e3:.0f} ms after the last state"
+    assert delay > 0.020, f"FAILSAFE after only {delay * 1e3:.0f} ms: not 3 frames"
+    # failsafe keeps the rotors turning (level, thrust ramping down) - it is not a cut
+    acts.clear()
+    acts.wait_count(5)
+    assert acts.last().armed
+    assert fs.reference[0] == 0.0 and fs.reference[1] == 0.0
+
+
+def test_emergency_stop_zeroes_the_next_rotor_command_and_latches(peer, graph) -> None:
+    _, _, acts, esos, sp_pub = graph
+    stream = StateStream(peer).start()
+    try:
+        sp_pub.publish(_hover_setpoint())
+        _arm(peer, esos)
+        acts.wait_for(lambda m: m.armed and m.rotor_speed[0] > 500.0, 10, "spinning rotors")
+        n = len(acts.messages)
+        assert acts.messages[n - 1].armed
+        resp = peer.call(Trigger, names.EMERGENCY_STOP, Trigger.Request())
+        t_resp = peer.node.get_clock().now().nanoseconds * 1e-9
+        assert resp.success and "latched" in resp.message
+        first_zero = _first_after(acts, n, lambda m: not m.armed, 5, "zero command")
+        acts.wait_count(first_zero + 20)
+        after = acts.messages[first_zero:]
+        assert all(not m.armed and m.rotor_speed[0] == 0.0 and m.rotor_speed[1] == 0.0 for m in after)
+        # nothing computed after the reply was a non-zero command
+        late = [m for m in acts.messages
+                if m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 > t_resp]
+        assert late and all(not m.armed for m in late)
+        esos.wait_for(lambda m: m.mode == EsoState.MODE_EMERGENCY, 2, "EMERGENCY mode")
+        again = peer.call(SetBool, names.ARM, SetBool.Request(data=True))
+        assert not again.success and "latched" in again.message
+    finally:
+        stream.stop()
+
+
+def test_nan_setpoint_does_not_reach_actuator_commands(peer, graph) -> None:
+    _, _, acts, esos, sp_pub = graph
+    stream = StateStream(peer).start()
+    try:
+        sp_pub.publish(_hover_setpoint())
+        _arm(peer, esos)
+        acts.wait_for(lambda m: m.armed, 10, "armed command")
+        acts.clear()
+        for k in range(30):
+            bad = _hover_setpoint(math.nan if k % 2 else 15.6)
+            bad.roll = math.inf if k % 3 == 0 else 0.05
+            sp_pub.publish(bad)
+            stream.setpoint = bad
+        acts.wait_count(60)
+        for m in acts.messages:
+            values = list(m.rotor_speed) + list(m.vane_angle) + [
+                m.thrust_requested, m.thrust_achieved, m.torque_requested.x, m.torque_achieved.x]
+            assert all(math.isfinite(v) for v in values), m
+        assert acts.last().armed
+        esos.wait_for(lambda m: m.rejected_inputs >= 10, 5, "rejected inputs counted")
+    finally:
+        stream.stop()
+
+
+def _set(peer, name: str, value: list[float]) -> object:
+    p = Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+                                                  double_array_value=value))
+    return peer.call(SetParameters, "/attitude_controller/set_parameters",
+                     SetParameters.Request(parameters=[p])).results[0]
+
+
+def test_bad_parameter_rejected_over_the_parameter_service(peer, graph) -> None:
+    r = _set(peer, "ladrc.w_o_rad_s", [5.0, 5.0, 5.0])
+    assert not r.successful and "below the controller bandwidth" in r.reason
+    r = _set(peer, "ladrc.w_c_rad_s", [-1.0, 10.0, 6.0])
+    assert not r.successful and "ladrc.w_c_rad_s" in r.reason
+    r = _set(peer, "ladrc.w_c_rad_s", [math.nan, 10.0, 6.0])
+    assert not r.successful
+    r = _set(peer, "ladrc.w_o_rad_s", [40.0, 40.0, 30.0])
+    assert r.successful
+    got = peer.call(GetParameters, "/attitude_controller/get_parameters",
+                    GetParameters.Request(names=["ladrc.w_o_rad_s", "ladrc.w_c_rad_s"]))
+    assert list(got.values[0].double_array_value) == [40.0, 40.0, 30.0]
+    assert list(got.values[1].double_array_value) == [10.0, 10.0, 6.0]
+
+
+def test_killed_controller_makes_the_allocator_zero_the_rotors(peer, graph) -> None:
+    ctl, alloc, acts, esos, sp_pub = graph
+    stream = StateStream(peer).start()
+    try:
+        sp_pub.publish(_hover_setpoint())
+        _arm(peer, esos)
+        acts.wait_for(lambda m: m.armed, 10, "armed command")
+        n = len(acts.messages)
+        ctl.kill9()
+        i = _first_after(acts, n, lambda m: not m.armed, 5, "watchdog zero command")
+        acts.wait_count(i + 5)        # the watchdog keeps sending zeros
+        assert all(not m.armed and m.rotor_speed[0] == 0.0 for m in acts.messages[i:])
+        assert alloc.running()
+    finally:
+        stream.stop()
