@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
 from ductopus_interfaces.msg import (ActuatorCommand, AttitudeSetpoint, AttitudeState,
                                      BoardStatus, MagnetCommand, SlotArray, SlotState)
@@ -76,7 +76,22 @@ def test_attach_refused_unless_magnetised_then_held_until_released(peer, procs):
     fell = loads.wait_for(lambda m: m.total_load == 0.0 and "fell" in m.last_event,
                           what="load fell after release")
     assert "slot 3" in fell.last_event
+
+    assert attach(peer, [4], 0.030).success
+    reset = peer.call(Trigger, names.SIM_RESET, Trigger.Request())
+    assert reset.success and "no loads" in reset.message
+    loads.wait_for(lambda m: m.last_event == "reset" and m.total_load == 0.0
+                   and all(s.magnet == SlotState.MAGNET_OFF for s in m.slots), what="reset loads")
     sim.stop_clean()
+
+
+def test_bad_parameter_stops_the_node_with_the_key_and_the_expectation(procs):
+    node = NodeProcess("sim", params={"physics.rate_hz": -5.0, "natnet.version": [5, 0, 0, 0]})
+    procs.append(node)
+    node.start()
+    assert node.proc.wait(60) == 2
+    assert "physics.rate_hz = -5.0: expected a finite number >= 50.0" in node.log()
+    assert "Traceback" not in node.log()
 
 
 def test_watchdog_stops_rotors_without_commands_and_keeps_magnets(peer, procs):
