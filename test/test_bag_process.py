@@ -133,6 +133,9 @@ def test_recording_live_publishers_reads_back_in_both_readers(peer, procs, tmp_p
         by_topic.setdefault(d.channel.topic, []).append(d)
     assert {t: len(v) for t, v in by_topic.items()} == counts
     assert [d.ros_msg.steps for d in by_topic["/" + names.ESO]] == list(range(n))
+    # MCAP sequence = the publisher's sequence number: consecutive for a lossless topic
+    seq = [d.sequence_count for d in by_topic["/" + names.ESO]]
+    assert seq == list(range(seq[0], seq[0] + n)) and seq[0] > 0
     assert all(d.publish_time_ns <= d.log_time_ns for d in decoded)
     meta = rb.read_metadata(bag)
     assert meta["version"] == 9 and meta["message_count"] == sum(counts.values())

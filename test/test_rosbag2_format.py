@@ -125,7 +125,7 @@ def test_mcap_header_schema_and_channel_records_are_rosbag2_form(tmp_path: Path)
     assert summary.statistics.message_count == 303
     ser = yaml.safe_load(meta["rosbag2"]["serialized_metadata"])
     assert ser["version"] == 9 and ser["message_count"] == 303
-    assert meta["rosbag2"]["ROS_DISTRO"] == "jazzy"
+    assert set(meta["rosbag2"]) == {"serialized_metadata"} and ser["ros_distro"] == "jazzy"
 
 
 def test_rosbags_reads_bag_directory_with_custom_types_from_stored_definitions(tmp_path: Path) -> None:

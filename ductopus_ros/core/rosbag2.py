@@ -9,7 +9,9 @@ A bag is a directory ``<name>/`` holding ``<name>_0.mcap`` (``_1``, ... after sp
 * one channel per topic, message encoding ``cdr``, metadata ``offered_qos_profiles`` (the
   publishers' QoS as a YAML sequence with policy names, Jazzy's form) and ``topic_type_hash``;
 * messages with log time = receive time (ns since the epoch) and publish time when known;
-* a ``rosbag2`` metadata record (``serialized_metadata``, ``ROS_DISTRO``) at the end of each file;
+* a ``rosbag2`` metadata record (``serialized_metadata``: the bag metadata mapping, which
+  rosbag2's MCAP reader decodes to learn the metadata version, hence how to parse the QoS) at
+  the end of each file;
 * chunked data (optional zstd or lz4 chunk compression), each finished chunk written straight to
   the file, and a chunk closed at the latest ``chunk_max_age_s`` after its first message, so a
   ``kill -9`` loses at most the open chunk. :func:`recover_bag` rebuilds a valid file (summary,
@@ -433,8 +435,7 @@ class BagWriter:
     def _finish_file(self) -> None:
         assert self._writer is not None and self._stream is not None
         info = self.metadata()
-        self._writer.add_metadata("rosbag2", {"serialized_metadata": yaml_cpp_dump(info),
-                                              "ROS_DISTRO": ROS_DISTRO})
+        self._writer.add_metadata("rosbag2", {"serialized_metadata": yaml_cpp_dump(info)})
         self._writer.finish()
         self._stream.close()
         self._writer = None
@@ -798,8 +799,7 @@ def recover_bag(bag_dir: str | Path, *, keep_backup: bool = True,
             part = build_metadata(list(by_channel.values()),
                                   {t.name: sum(1 for m in res.messages if m.channel_id == c)
                                    for c, t in by_channel.items()}, [fs])
-            w.add_metadata("rosbag2", {"serialized_metadata": yaml_cpp_dump(part),
-                                       "ROS_DISTRO": ROS_DISTRO})
+            w.add_metadata("rosbag2", {"serialized_metadata": yaml_cpp_dump(part)})
             w.finish()
         if keep_backup:
             os.replace(path, path.with_suffix(".mcap.truncated"))

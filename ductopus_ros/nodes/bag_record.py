@@ -229,7 +229,8 @@ class _Sink:
         self.batch = batch
 
     def __call__(self, data: bytes, info: Any) -> None:
-        self.write(self.topic, self.now(), data, info.get("source_timestamp") or None)
+        self.write(self.topic, self.now(), data, info.get("source_timestamp") or None,
+                   info.get("publication_sequence_number", 0))
         sub = self.sub
         if sub is None:
             return
@@ -238,7 +239,9 @@ class _Sink:
             got = handle.take_message(msg_type, True)
             if got is None:
                 return
-            self.write(self.topic, self.now(), got[0], got[1].get("source_timestamp") or None)
+            info = got[1]
+            self.write(self.topic, self.now(), got[0], info.get("source_timestamp") or None,
+                       info.get("publication_sequence_number", 0))
 
 
 class BagRecorder(Node):
@@ -339,11 +342,12 @@ class BagRecorder(Node):
             self.subs[name] = sink.sub = self.create_subscription(cls, name, sink, qos, raw=True)
             self.get_logger().info(f"Subscribed to topic '{name}' ({type_name})")
 
-    def _write(self, topic: str, t_ns: int, data: bytes, pub_ns: int | None) -> None:
+    def _write(self, topic: str, t_ns: int, data: bytes, pub_ns: int | None, seq: int = 0) -> None:
         if self._closed:
             return
         try:
-            self.writer.write(topic, t_ns, data, pub_ns)
+            # MCAP sequence: the publisher's sequence number (32 bits), as rosbag2 stores it
+            self.writer.write(topic, t_ns, data, pub_ns, int(seq or 0) & 0xFFFFFFFF)
         except (rb.BagError, OSError) as exc:
             self.errors += 1
             if self.errors < 5:
@@ -361,7 +365,9 @@ class BagRecorder(Node):
                             break
                         data, info = got
                         self.writer.write(topic, self._now(), data,
-                                          info.get("source_timestamp") or None)
+                                          info.get("source_timestamp") or None,
+                                          int(info.get("publication_sequence_number") or 0)
+                                          & 0xFFFFFFFF)
                         taken += 1
             except Exception as exc:  # an invalid handle at shutdown ends the drain of this topic
                 self.get_logger().debug(f"drain of {topic} stopped: {exc}")
