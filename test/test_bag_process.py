@@ -331,3 +331,34 @@ def test_play_rate_offset_pause_and_toggle(peer, procs, tmp_path: Path) -> None:
     # rate x2: 50 Hz in the bag are sent at 100 Hz, before and after the pause
     assert _rate(before) == pytest.approx(100.0, rel=0.05)
     assert _rate(after) == pytest.approx(100.0, rel=0.02)
+
+
+def test_qos_rules_match_rosbag2_adaptation(tmp_path: Path) -> None:
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy
+    from ductopus_ros.nodes.bag_record import adapt_request, load_qos_overrides, record_of
+    from ductopus_ros.nodes.bag_play import offer_for_replay
+
+    latched, stream = names.QOS_LATCHED, names.QOS_STREAM
+    # request: reliable / transient local only when every publisher offers it; keep-all history
+    req = adapt_request([latched, latched], 0)
+    assert (req.reliability, req.durability, req.history) == (
+        ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL, HistoryPolicy.KEEP_ALL)
+    mixed = adapt_request([latched, stream], 0)
+    assert (mixed.reliability, mixed.durability, mixed.history, mixed.depth) == (
+        ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE, HistoryPolicy.KEEP_LAST, 1000)
+    # offers as stored, and the replay offer built back from them
+    rec = record_of(latched)
+    assert (rec.history, rec.depth, rec.reliability, rec.durability) == (
+        "keep_last", 1, "reliable", "transient_local")
+    replay = offer_for_replay([rec, rec])
+    assert (replay.reliability, replay.durability, replay.depth) == (
+        ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL, 10)
+    disagree = offer_for_replay([rec, record_of(stream)])
+    assert (disagree.reliability, disagree.durability) == (
+        ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)       # the default profile
+    path = tmp_path / "qos.yaml"
+    path.write_text("/state:\n  reliability: best_effort\n  depth: 5\n")
+    assert load_qos_overrides(str(path))["/state"].reliability == "best_effort"
+    path.write_text("/state:\n  reliability: sometimes\n")
+    with pytest.raises(SystemExit, match="sometimes"):
+        load_qos_overrides(str(path))
