@@ -36,6 +36,7 @@
       thrust_fraction: 0.8               # thrust ramps down to 0.8 x hover thrust ...
       ramp_s: 1.0                        # ... over 1 s (level attitude, yaw held)
       timeout_s: 3.0                     # then DISARMED (rotors off); re-arm needs a fresh state
+      pilot_lost_s: 3.0                  # teleop/pilot_lost true for 3 s while ARMED -> FAILSAFE (0: off)
     altitude:                            # altitude hold (AttitudeSetpoint.thrust_mode = THRUST_ALTITUDE)
       w_c_rad_s: 2.5
       w_o_rad_s: 10.0                    # its ESO absorbs gravity and added payload mass

@@ -121,6 +121,22 @@ def test_failsafe_clears_only_by_rearming_with_a_fresh_state() -> None:
     assert ok and "FAILSAFE" in reason and c.mode == MODE_ARMED
 
 
+def test_lost_pilot_leads_to_failsafe_after_the_configured_time() -> None:
+    c, t = armed_controller()
+    c.set_pilot_lost(t, True)
+    for k in range(1, 400):
+        tk = t + k * PERIOD
+        out = c.step(tk, sample(tk), HOVER)
+        if tk - t < 3.0 - 1e-6:
+            assert out.mode == MODE_ARMED
+    assert out.mode == MODE_FAILSAFE and "pilot lost" in c.mode_reason
+    c2, t2 = armed_controller()
+    c2.set_pilot_lost(t2, True)
+    c2.set_pilot_lost(t2 + 1.0, False)          # the pilot came back in time
+    out = c2.step(t2 + 4.0, sample(t2 + 4.0), HOVER)
+    assert out.mode == MODE_ARMED
+
+
 def test_emergency_stop_zeroes_at_once_and_latches() -> None:
     c, t = armed_controller()
     out = c.emergency_stop(t)

@@ -133,6 +133,8 @@ class FailsafeConfig:
     ramp_s: float = spec(1.0, "s", "duration of the thrust ramp", lo=0.0, hi=60.0)
     timeout_s: float = spec(3.0, "s", "FAILSAFE -> DISARMED (rotors off) after this long",
                             lo=0.0, hi=600.0)
+    pilot_lost_s: float = spec(3.0, "s", "pilot lost (teleop/pilot_lost true) this long while "
+                               "ARMED -> FAILSAFE; 0 disables", lo=0.0, hi=600.0)
 
     @property
     def stale_after_s(self) -> float:
@@ -298,6 +300,7 @@ class AttitudeController:
         self._torque_req = [0.0, 0.0, 0.0]      # last demand before limits
         self._thrust_cmd = 0.0
         self._failsafe_start_s = 0.0
+        self._pilot_lost_since: float | None = None
         self._failsafe_thrust0 = 0.0
         self._failsafe_yaw = 0.0
         self._alt = AltitudeHold(self.config.altitude, vehicle.body.mass_kg, vehicle.body.gravity_m_s2,
@@ -435,6 +438,14 @@ class AttitudeController:
         self._output = self._zero_output(measurement_used=False)
         return self._output
 
+    def set_pilot_lost(self, now_s: float, lost: bool) -> None:
+        """The pilot's input stream is lost (teleop/pilot_lost). After ``failsafe.pilot_lost_s``
+        of it while ARMED the controller enters FAILSAFE (the teleop only levels the setpoint)."""
+        if not lost:
+            self._pilot_lost_since = None
+        elif self._pilot_lost_since is None:
+            self._pilot_lost_since = now_s
+
     def _enter_failsafe(self, now_s: float, why: str) -> None:
         self.mode = MODE_FAILSAFE
         self.mode_reason = why
@@ -516,6 +527,11 @@ class AttitudeController:
             fs = self.config.failsafe
             self._enter_failsafe(now_s, f"no fresh valid state for {fs.stale_frames} frames "
                                         f"({fs.stale_after_s * 1e3:.0f} ms)")
+        lost = self._pilot_lost_since
+        fs_cfg = self.config.failsafe
+        if self.mode == MODE_ARMED and lost is not None and fs_cfg.pilot_lost_s > 0.0 and \
+                now_s - lost >= fs_cfg.pilot_lost_s:
+            self._enter_failsafe(now_s, f"pilot lost for {fs_cfg.pilot_lost_s:g} s")
         if self.mode == MODE_FAILSAFE and now_s - self._failsafe_start_s >= self.config.failsafe.timeout_s:
             self.disarm("failsafe timeout: disarmed")
             self.mode_reason = "failsafe timeout: disarmed (re-arm needs a fresh state)"

@@ -32,6 +32,7 @@ from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
 from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState, EsoState
@@ -116,6 +117,7 @@ class AttitudeControllerNode(Node):
                                  names.QOS_RELIABLE)
         self.create_subscription(ActuatorCommand, names.ACTUATORS, self._on_actuators,
                                  names.QOS_STREAM)
+        self.create_subscription(Bool, names.PILOT_LOST, self._on_pilot_lost, names.QOS_LATCHED)
         self.create_service(SetBool, names.ARM, self._on_arm)
         self.create_service(Trigger, names.EMERGENCY_STOP, self._on_estop)
         self.add_on_set_parameters_callback(self._on_parameters)
@@ -217,6 +219,14 @@ class AttitudeControllerNode(Node):
             return
         self._achieved = (msg.thrust_achieved, np.array((tau.x, tau.y, tau.z)))
         self._achieved_at = self._now()
+
+    def _on_pilot_lost(self, msg: Bool) -> None:
+        with self._lock:
+            self.core.set_pilot_lost(self._now(), bool(msg.data))
+        if msg.data:
+            self.get_logger().warning(
+                f"pilot lost (teleop): FAILSAFE after {self.config.failsafe.pilot_lost_s:g} s "
+                "unless the pilot returns")
 
     def _achieved_fresh(self) -> tuple[float, np.ndarray] | None:
         if self._now() - self._achieved_at <= self.config.achieved_timeout_s:
