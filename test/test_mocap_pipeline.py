@@ -258,3 +258,27 @@ def test_config_file_matches_the_dataclass_defaults():
     flat = P.flatten(doc["/**/mocap_ingest"]["ros__parameters"])
     assert set(flat) == set(P.to_flat(MocapIngestParams()))
     assert P.from_flat(MocapIngestParams, flat) == MocapIngestParams()
+
+
+def test_scalar_rate_math_equals_the_frames_reference():
+    from ductopus_ros.core.mocap_pipeline import _qconj_mul, _rate_from_dq
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        q0 = F.quat_normalize(rng.normal(size=4))
+        q1 = F.quat_normalize(rng.normal(size=4))
+        dt = float(rng.uniform(1e-3, 0.1))
+        want = F.body_rate_from_quats(q0, q1, dt)
+        got = _rate_from_dq(_qconj_mul(tuple(q0), tuple(q1)), dt)
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
+
+
+@pytest.mark.parametrize("up,ref", [("y_up", F.motive_yup_to_ned), ("z_up", F.motive_zup_to_ned)])
+def test_scalar_motive_conversion_equals_the_frames_reference(up, ref):
+    rng = np.random.default_rng(8)
+    for _ in range(100):
+        p = tuple(rng.normal(size=3))
+        q = F.quat_normalize(rng.normal(size=4))             # (w, x, y, z)
+        want_p, want_q = ref(p, q)
+        got_p, got_q = motive_to_ned(p, (q[1], q[2], q[3], q[0]), up)
+        assert got_p == pytest.approx(want_p, abs=1e-12)
+        assert abs(abs(float(np.dot(got_q, want_q))) - 1.0) < 1e-12

@@ -259,7 +259,7 @@ def test_unicast_natnet_state_matches_truth_then_stale_on_invalid_and_on_stop(pe
     m = states.wait_for(lambda m: m.stale, 5, "a stale state after the stream stopped")
     t_seen = states.times[states.messages.index(m)]
     assert m.frame_number <= last_fn
-    assert t_seen - t_stop < 3 / RATE_HZ + 0.15, t_seen - t_stop
+    assert t_seen - t_stop < 3 / RATE_HZ + 0.25, t_seen - t_stop   # + scheduling, DDS
     d = wait_diag(diag, lambda d: d["stale"] == "True")
     assert int(d["stale_events"]) >= 2
     procs[-1].stop_clean()

@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 
@@ -142,13 +143,18 @@ class MocapIngestParams:
 
 
 def motive_to_ned(position: tuple[float, float, float], quat_xyzw: tuple[float, float, float, float],
-                  up_axis: str) -> tuple[np.ndarray, np.ndarray]:
-    """Motive position / quaternion (qx, qy, qz, qw as NatNet sends) -> NED, q_ned_frd (w,x,y,z)."""
-    q = (quat_xyzw[3], quat_xyzw[0], quat_xyzw[1], quat_xyzw[2])
+                  up_axis: str) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """Motive position / quaternion (qx, qy, qz, qw as NatNet sends) -> NED position and
+    q_ned_frd (w, x, y, z). The axis permutations of ``frames.motive_yup_to_ned`` /
+    ``motive_zup_to_ned`` written out on scalars (the per-packet path; a test keeps them equal):
+    Y-up (x, y, z) -> (x, z, -y), quaternion (w, x, z, -y); Z-up (x, -y, -z), (w, x, -y, -z).
+    The quaternion is not normalised here (the pipeline does it)."""
+    x, y, z = position
+    qx, qy, qz, qw = quat_xyzw
     if up_axis in ("y_up", "y"):
-        return F.motive_yup_to_ned(position, q)
+        return (x, z, -y), (qw, qx, qz, -qy)
     if up_axis in ("z_up", "z"):
-        return F.motive_zup_to_ned(position, q)
+        return (x, -y, -z), (qw, qx, -qy, -qz)
     raise ValueError(f"up_axis = {up_axis!r}: expected 'y_up' or 'z_up'")
 
 
@@ -278,8 +284,8 @@ class LatencyStats:
 class PoseSample:
     """One pose, already in NED / FRD (see :func:`motive_to_ned`, ``frames.enu_flu_to_ned_frd``)."""
 
-    position_ned: np.ndarray
-    q_ned_frd: np.ndarray            # (w, x, y, z)
+    position_ned: Sequence[float]    # m, NED
+    q_ned_frd: Sequence[float]       # (w, x, y, z), any norm > 0
     tracking_valid: bool
     capture_stamp_s: float           # capture time on the source's clock (for dt)
     capture_local_s: float | None    # capture time on our clock (for age), None if unknown
@@ -325,22 +331,46 @@ class HealthCounters:
 
 
 class _LowPass:
+    """First-order low-pass on a 3-tuple, y += (1 - exp(-2 pi fc dt)) (x - y), actual dt."""
+
     __slots__ = ("fc", "y")
 
     def __init__(self, cutoff_hz: float) -> None:
         self.fc = cutoff_hz
-        self.y: np.ndarray | None = None
+        self.y: tuple[float, float, float] | None = None
 
-    def update(self, x: np.ndarray, dt: float) -> np.ndarray:
-        if self.y is None:
-            self.y = x.copy()
+    def update(self, x: tuple[float, float, float], dt: float) -> tuple[float, float, float]:
+        y = self.y
+        if y is None:
+            self.y = y = (x[0], x[1], x[2])
         else:
             a = 1.0 - math.exp(-2.0 * math.pi * self.fc * dt)
-            self.y = self.y + a * (x - self.y)
-        return self.y
+            self.y = y = (y[0] + a * (x[0] - y[0]), y[1] + a * (x[1] - y[1]),
+                          y[2] + a * (x[2] - y[2]))
+        return y
 
     def reset(self) -> None:
         self.y = None
+
+
+def _qconj_mul(a: tuple, b: tuple) -> tuple[float, float, float, float]:
+    """a^* b (Hamilton), quaternions (w, x, y, z)."""
+    aw, ax, ay, az = a[0], -a[1], -a[2], -a[3]
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _rate_from_dq(dq: tuple, dt: float) -> tuple[float, float, float]:
+    """Mean body rate of the body-frame delta rotation dq over dt (= frames.body_rate_from_quats)."""
+    w, x, y, z = dq
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return (2.0 * x / dt, 2.0 * y / dt, 2.0 * z / dt)
+    k = 2.0 * math.atan2(s, w) / (s * dt)
+    return (x * k, y * k, z * k)
 
 
 _ZERO3 = np.zeros(3)
@@ -361,7 +391,8 @@ class MocapPipeline:
         self._last_valid_fn: int | None = None
         self._last_valid_recv: float | None = None
         self._ref: PoseSample | None = None       # last accepted sample
-        self._q_prev: np.ndarray | None = None
+        self._q_prev: tuple[float, float, float, float] | None = None
+        self._p_prev: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._last_state: VehicleState | None = None
         self._count = 0
         self._frames_since_valid = 0
@@ -466,21 +497,27 @@ class MocapPipeline:
         if not s.tracking_valid:
             c.invalid_tracking += 1
             return self._unfresh(fn, s, tracking_valid=False)
-        if not (np.all(np.isfinite(s.position_ned)) and np.all(np.isfinite(s.q_ned_frd))):
+        # scalar math from here: numpy on 3- and 4-vectors costs more than it computes
+        px, py, pz = (float(v) for v in s.position_ned)
+        qw, qx, qy, qz = (float(v) for v in s.q_ned_frd)
+        n2 = qw * qw + qx * qx + qy * qy + qz * qz
+        if not (math.isfinite(px + py + pz) and math.isfinite(n2)) or n2 < 1e-12:
             c.non_finite += 1
             return self._unfresh(fn, s, tracking_valid=False)
-        try:
-            q = F.quat_normalize(s.q_ned_frd)
-        except ValueError:
-            c.non_finite += 1
-            return self._unfresh(fn, s, tracking_valid=False)
-        q = F.quat_continuous(q, self._q_prev)
+        inv = 1.0 / math.sqrt(n2)
+        q = (qw * inv, qx * inv, qy * inv, qz * inv)
+        qp = self._q_prev
+        if qp is not None and q[0] * qp[0] + q[1] * qp[1] + q[2] * qp[2] + q[3] * qp[3] < 0.0:
+            q = (-q[0], -q[1], -q[2], -q[3])             # sign continuity
 
         ref = self._ref
         dt = s.capture_stamp_s - ref.capture_stamp_s if ref is not None else 0.0
+        dq = None
         if ref is not None and dt > 0.0:
-            dp = float(np.linalg.norm(s.position_ned - ref.position_ned))
-            dq = F.quat_mul(F.quat_conj(self._q_prev), q)
+            # body-frame delta rotation dq = q_prev^* q; position step
+            rx, ry, rz = self._p_prev
+            dp = math.sqrt((px - rx) ** 2 + (py - ry) ** 2 + (pz - rz) ** 2)
+            dq = _qconj_mul(qp, q)
             ang = 2.0 * math.atan2(math.sqrt(dq[1] ** 2 + dq[2] ** 2 + dq[3] ** 2), abs(dq[0]))
             if dp > h.jump_position_m + h.max_speed_m_s * dt or \
                     ang > h.jump_angle_rad + h.max_rate_rad_s * dt:
@@ -490,21 +527,20 @@ class MocapPipeline:
                     return self._unfresh(fn, s, tracking_valid=True, publish=False)
                 c.jump_reacquisitions += 1
                 ref = None          # re-acquired: start the filters from this pose
-                self._rate_lp.reset()
-                self._vel_lp.reset()
         self._jump_run = 0
 
-        if ref is not None and dt > 0.0:
-            rate = self._rate_lp.update(F.body_rate_from_quats(self._q_prev, q, dt), dt)
-            vel = self._vel_lp.update((s.position_ned - ref.position_ned) / dt, dt)
+        if ref is not None and dt > 0.0 and dq is not None:
+            rate = self._rate_lp.update(_rate_from_dq(dq, dt), dt)
+            rx, ry, rz = self._p_prev
+            vel = self._vel_lp.update(((px - rx) / dt, (py - ry) / dt, (pz - rz) / dt), dt)
         else:
             self._rate_lp.reset()
             self._vel_lp.reset()
-            rate = _ZERO3
-            vel = _ZERO3
+            rate = vel = (0.0, 0.0, 0.0)
         roll, pitch, yaw = F.euler_zyx_from_quat(q)
         self._ref = s
         self._q_prev = q
+        self._p_prev = (px, py, pz)
         self._last_valid_fn = fn
         self._frames_since_valid = 0
         self._last_valid_recv = s.recv_local_s
@@ -512,7 +548,7 @@ class MocapPipeline:
             self.stale = False
         c.accepted += 1
         stamp = s.capture_local_s if s.capture_local_s is not None else s.recv_local_s
-        st = VehicleState(q, roll, pitch, yaw, np.array(rate), np.asarray(s.position_ned, float),
+        st = VehicleState(np.array(q), roll, pitch, yaw, np.array(rate), np.array((px, py, pz)),
                           np.array(vel), True, False, fn, stamp, True)
         self._last_state = st
         return st
