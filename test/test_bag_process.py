@@ -4,14 +4,12 @@ rates, pause/resume, remap, and /clock driving a node on simulated time."""
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 from mcap_ros2.reader import read_ros2_messages
 from rclpy.qos import QoSProfile, ReliabilityPolicy

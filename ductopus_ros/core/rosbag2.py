@@ -27,7 +27,7 @@ import re
 import struct
 import time
 import zlib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
@@ -112,9 +112,9 @@ class QosProfile:
     def from_dict(cls, d: Mapping[str, Any]) -> "QosProfile":
         """Parse a profile of metadata version 9 (names) or <= 8 (rmw enum integers)."""
         def pol(value: Any, names: tuple[str, ...]) -> str:
+            # the tuples are in rmw's enum order, so an integer indexes them directly
             if isinstance(value, int):
-                return names[value] if 0 <= value < len(names) - (1 if names is HISTORY else 0) \
-                    else "unknown"
+                return names[value] if 0 <= value < len(names) else "unknown"
             return str(value).lower()
 
         def t(x: Any) -> QosTime:
@@ -126,16 +126,13 @@ class QosProfile:
                 return QosTime()
             return QosTime(sec, nsec)
 
-        liveliness_names = ("system_default", "automatic", "manual_by_node", "manual_by_topic")
-        live = d.get("liveliness", "automatic")
         return cls(
             history=pol(d.get("history", "keep_last"), HISTORY),
             depth=int(d.get("depth", 0)),
             reliability=pol(d.get("reliability", "reliable"), RELIABILITY),
             durability=pol(d.get("durability", "volatile"), DURABILITY),
             deadline=t(d.get("deadline")), lifespan=t(d.get("lifespan")),
-            liveliness=(liveliness_names[live] if isinstance(live, int) and 0 <= live < 4
-                        else pol(live, LIVELINESS)),
+            liveliness=pol(d.get("liveliness", "automatic"), LIVELINESS),
             liveliness_lease_duration=t(d.get("liveliness_lease_duration")),
             avoid_ros_namespace_conventions=bool(d.get("avoid_ros_namespace_conventions", False)),
         )
@@ -160,8 +157,7 @@ def _scalar(v: Any) -> str:
     return dumped
 
 
-def _emit(value: Any, indent: int, out: list[str], key: str | None = None,
-          in_seq: bool = False) -> None:
+def _emit(value: Any, indent: int, out: list[str], key: str | None = None) -> None:
     """Block-style YAML as yaml-cpp's emitter lays it out (2 spaces, '- ' items, '~' for null)."""
     pad = " " * indent
     head = f"{pad}{key}:" if key is not None else None
@@ -172,7 +168,7 @@ def _emit(value: Any, indent: int, out: list[str], key: str | None = None,
         if head:
             out.append(head)
             indent += 2
-        for i, (k, v) in enumerate(value.items()):
+        for k, v in value.items():
             _emit(v, indent, out, str(k))
         return
     if isinstance(value, (list, tuple)):
@@ -684,7 +680,7 @@ def scan_mcap(path: str | Path, progress: Callable[[int], None] | None = None) -
                 pass
             else:
                 _handle(op, body, res, res.messages, in_chunk=False)
-        except (BagError, struct.error, UnicodeDecodeError, ValueError, Exception) as exc:
+        except Exception as exc:  # any damage (bad lengths, CRC, codec, UTF-8) ends the scan
             if op == OP_CHUNK:
                 res.chunks_bad += 1
             res.problem = f"damaged record at byte {pos} (opcode 0x{op:02x}): {exc}"
