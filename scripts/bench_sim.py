@@ -89,6 +89,30 @@ def bench_closed_loop(seconds: float, repeats: int = 3) -> tuple[list[float], di
     return rtfs, shares
 
 
+def bench_rate_tradeoff(seconds: float, rate_hz: float) -> tuple[float, float]:
+    """Closed-loop RTF at another physics rate and the largest roll difference (deg) against
+    the 1 kHz default over a 45 g load handed to slot 3 (the paper's kind of manoeuvre)."""
+    import dataclasses
+
+    import numpy as np
+
+    def run(rate: float):
+        cfg = dataclasses.replace(HOVER, physics=dataclasses.replace(HOVER.physics, rate_hz=rate))
+        sim = Simulator(V, cfg)
+        loop = CoreClosedLoop(sim, AttitudeController(V), Allocator(V))
+        t0 = time.perf_counter()
+        loop.run(1.0, Setpoint(thrust_n=V.hover_thrust_n))
+        sim.set_magnets([0, 0, 1, 0, 0, 0, 0, 0])
+        sim.attach_load([3], 0.045)
+        log = loop.run(seconds - 1.0, Setpoint(thrust_n=V.hover_thrust_n + 0.045 * 9.81))
+        return seconds / (time.perf_counter() - t0), log
+
+    _, ref = run(HOVER.physics.rate_hz)
+    rtf, other = run(rate_hz)
+    roll_other = np.interp(ref.time_s, other.time_s, other.roll)
+    return rtf, float(np.degrees(np.max(np.abs(roll_other - ref.roll))))
+
+
 def bench_ros(seconds: float) -> float | None:
     """Start the three nodes, arm, hover; return the lockstep real-time factor (or None)."""
     import rclpy
@@ -180,6 +204,9 @@ def main() -> int:
     for name, (share, per_call_us, calls) in shares.items():
         extra = f", {per_call_us:6.1f} us per call ({calls} calls)" if calls else ""
         print(f"    {name:38s} {share * 100:5.1f} % of wall time{extra}")
+    rtf250, err = bench_rate_tradeoff(min(a.seconds, 5.0), 250.0)
+    print(f"  for Monte-Carlo runs: physics.rate_hz 250 gives {rtf250:.1f}x closed loop (mocap "
+          f"path); roll differs from 1 kHz by at most {err:.4f} deg over a 45 g load step")
     if not a.no_ros:
         rtf = bench_ros(a.ros_seconds)
         if rtf is not None:
