@@ -94,20 +94,23 @@ def allocator_cost(vehicle: VehicleParams) -> None:
           f"{np.percentile(times, 99) * 1e6:.1f} us")
 
 
-def full_sim(vehicle: VehicleParams) -> None:
+def full_sim(vehicle: VehicleParams, noise_rad: float | None) -> None:
     try:
         from ductopus_ros.core.simulator import CoreClosedLoop, InitialParams, SimConfig, Simulator
     except ImportError as exc:
         print(f"--full: core simulator not available ({exc})")
         return
     from ductopus_ros.core.controller import THRUST_ALTITUDE
+    from ductopus_ros.core.mocap_emulator import MocapParams
+    mocap = MocapParams() if noise_rad is None else MocapParams(attitude_noise_rad=noise_rad)
     seq = [([1], 0.025), ([5], 0.035), ([3], 0.045), ([7, 8], 0.065)]
-    print("6-DOF core simulator, altitude hold at 1 m, loads on the slots the paper's spread "
-          "suggests (65 g on two adjacent magnets: one holds ~60 g)")
+    print(f"6-DOF core simulator, altitude hold at 1 m, mocap noise {mocap.attitude_noise_rad:g} rad, "
+          "loads spread round the duct (65 g on two adjacent magnets: one holds ~60 g)")
     print(f"{'load':14} {'controller':10} {'peak deg':>9} {'rec s':>6} {'IAE mrad s':>11}")
     sums = {}
     for kind in ("ladrc", "pid"):
-        sim = Simulator(vehicle, SimConfig(initial=InitialParams(altitude_m=1.0, hovering=True)))
+        sim = Simulator(vehicle, SimConfig(initial=InitialParams(altitude_m=1.0, hovering=True),
+                                           mocap=mocap))
         ctl = AttitudeController(vehicle, ControllerConfig(controller_type=kind))
         loop = CoreClosedLoop(sim, ctl, Allocator(vehicle))
         sp = Setpoint(thrust_mode=THRUST_ALTITUDE, altitude_m=1.0, thrust_n=vehicle.hover_thrust_n)
@@ -163,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--servo-rate", type=float, default=None, help="servo slew, vane units/s")
     ap.add_argument("--full", action="store_true", help="also fly the 6-DOF core simulator")
     ap.add_argument("--sweep", action="store_true", help="run the tuning sweep")
+    ap.add_argument("--mocap-noise", type=float, default=None,
+                    help="--full: mocap attitude noise, rad (default: the emulator's)")
     args = ap.parse_args(argv)
     vehicle = VehicleParams()
     if args.servo_rate:
@@ -171,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     axis_table(vehicle, args.case or ["spread", "small", "onesided"])
     allocator_cost(vehicle)
     if args.full:
-        full_sim(vehicle)
+        full_sim(vehicle, args.mocap_noise)
     if args.sweep:
         sweep(vehicle)
     return 0
