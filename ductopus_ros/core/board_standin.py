@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -260,13 +261,18 @@ class BoardStandin:
                        rates_frd: Sequence[float], battery_voltage: float, battery_current: float,
                        magnet_duty: Sequence[float], armed: bool,
                        battery_remaining: float = math.nan) -> None:
-        """Send whatever telemetry is due (HEARTBEAT 1 Hz, SYS_STATUS, ATTITUDE, SERVO_OUTPUT_RAW)."""
-        if self._due("heartbeat", self.rates.heartbeat_hz, now_s):
+        """Send whatever telemetry is due (HEARTBEAT 1 Hz, SYS_STATUS, ATTITUDE, SERVO_OUTPUT_RAW).
+
+        ``now_s`` (the caller's clock, sim time in the sim) stamps the messages; the rates are kept
+        on the wall clock, as a real board's are, so the companion's link timeouts hold also when
+        the simulation runs slower or faster than real time (lockstep)."""
+        wall = time.monotonic()
+        if self._due("heartbeat", self.rates.heartbeat_hz, wall):
             base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
             self._send(mav.MAVLink_heartbeat_message(
                 mav.MAV_TYPE_COAXIAL, mav.MAV_AUTOPILOT_GENERIC, base, 0,
                 mav.MAV_STATE_ACTIVE if armed else mav.MAV_STATE_STANDBY, 3))
-        if self._due("sys_status", self.rates.sys_status_hz, now_s):
+        if self._due("sys_status", self.rates.sys_status_hz, wall):
             mv = UINT16_MAX if not math.isfinite(battery_voltage) else int(
                 max(0, min(65534, round(battery_voltage * 1000))))
             ca = -1 if not math.isfinite(battery_current) else int(
@@ -274,11 +280,11 @@ class BoardStandin:
             rem = -1 if not math.isfinite(battery_remaining) else int(
                 max(0, min(100, round(battery_remaining * 100))))
             self._send(mav.MAVLink_sys_status_message(0, 0, 0, 0, mv, ca, rem, 0, 0, 0, 0, 0, 0))
-        if self._due("attitude", self.rates.attitude_hz, now_s):
+        if self._due("attitude", self.rates.attitude_hz, wall):
             r = [float(v) for v in rates_frd]
             self._send(mav.MAVLink_attitude_message(int(now_s * 1000) & 0xFFFFFFFF, float(roll),
                                                     float(pitch), float(yaw), r[0], r[1], r[2]))
-        if self._due("servo", self.rates.servo_output_hz, now_s):
+        if self._due("servo", self.rates.servo_output_hz, wall):
             self._send(self._servo_output(now_s, magnet_duty))
 
     def _servo_output(self, now_s: float, magnet_duty: Sequence[float]) -> Any:
