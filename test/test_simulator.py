@@ -198,3 +198,22 @@ def test_closed_loop_rejects_a_45g_load_handed_to_slot_3():
     assert np.abs(roll_deg[log.time_s > log.time_s[0] + 1.5]).max() < 0.5
     held = log.torque_frd[log.time_s > log.time_s[0] + 2.0, 0]
     assert np.mean(held) == pytest.approx(0.045 * G * 0.175, rel=0.1)
+
+
+def test_config_sim_yaml_is_valid_and_equals_the_dataclass_defaults():
+    from pathlib import Path
+
+    from ductopus_ros.core import params as P
+    from ductopus_ros.core.simulator import SimNodeParams
+
+    flat = P.read_parameter_file(Path(__file__).resolve().parents[1] / "config" / "sim.yaml")
+    sim_keys = set(P.to_flat(SimConfig()))
+    node_keys = set(P.to_flat(SimNodeParams()))
+    assert set(flat) == sim_keys | node_keys             # every parameter documented, no typo
+    assert P.from_flat(SimConfig, {k: v for k, v in flat.items() if k in sim_keys}) == SimConfig()
+    assert P.from_flat(SimNodeParams, {k: v for k, v in flat.items() if k in node_keys}) == \
+        SimNodeParams()
+    with pytest.raises(P.ParameterError, match="mocap.rate_hz"):
+        P.from_flat(SimConfig, {"mocap.rate_hz": 0.0})
+    with pytest.raises(P.ParameterError, match="board.mode"):
+        P.from_flat(SimNodeParams, {"board.mode": "serial"})
