@@ -55,13 +55,21 @@ def controller_config(controller_type: str, overrides: dict | None = None) -> Co
     return from_flat(ControllerConfig, flat, allow_unknown=True)
 
 
+def sim_config() -> SimConfig:
+    """The sim node's SimConfig values (config/sim.yaml), so the bench flies the demo's plant."""
+    path = ROOT / "config" / "sim.yaml"
+    flat = read_parameter_file(path, "sim") if path.is_file() else {}
+    flat = {k: v for k, v in flat.items() if k.split(".")[0] in SimConfig.__dataclass_fields__}
+    return from_flat(SimConfig, flat, allow_unknown=True)
+
+
 def fly(sc: S.Scenario, controller_type: str, control_rate_hz: float = 200.0,
         seed: int = 1, trace: list | None = None,
         overrides: dict | None = None) -> tuple[M.Results, dict]:
     """Fly ``sc`` in the core simulator; returns the metrics and run info."""
     vehicle = load_vehicle(ROOT / "config" / "ductopus.yaml")
     from dataclasses import replace
-    base = SimConfig()
+    base = sim_config()
     sim = Simulator(vehicle, replace(base, seed=seed, mocap=replace(base.mocap, seed=seed)))
     ctl = AttitudeController(vehicle, controller_config(controller_type, overrides))
     alloc = Allocator(vehicle)

@@ -273,7 +273,8 @@ class Graph:
     def runner_command(self, scenario: str, extra: Sequence[str] = ()) -> list[str]:
         out = self.opts.out_dir
         cmd = [str(lib_dir() / "scenario_runner"), scenario, "-o", str(out / "metrics.json"),
-               "--table", str(out / "results.txt"), "--stages", str(out / "stages.json"), *extra]
+               "--table", str(out / "results.txt"), "--stages", str(out / "stages.json"),
+               "--series", str(out / "series.npz"), *extra]
         if self.opts.namespace:
             cmd += ["--ros-args", "-r", f"__ns:={self.opts.namespace}"]
         return cmd
@@ -284,16 +285,18 @@ class Graph:
                  "mavlink_bridge"}
         for exe in self.opts.nodes:
             nice = self.opts.chain_nice if exe in chain else self.opts.other_nice
+            # slot manager: below the flight chain, above everything else on the machine
             # the simulated world (vehicle, Motive, board: separate hardware in reality, never
             # held up by our software) one level above the flight software
-            rt = 0 if exe not in chain else (
+            rt = max(self.opts.chain_rt_priority - 10, 0) if exe not in chain else (
                 self.opts.chain_rt_priority + 10 if exe == "sim" else self.opts.chain_rt_priority)
             self.procs.append(Proc(exe, self.command(exe), self.logs / f"{exe}.log", self.env,
                                    nice=nice, rt_priority=rt).start())
         if self.opts.record:
             self.procs.append(Proc("bag_record", self.recorder_command(),
                                    self.logs / "bag_record.log", self.env,
-                                   nice=self.opts.other_nice).start())
+                                   nice=self.opts.other_nice,
+                                   rt_priority=max(self.opts.chain_rt_priority - 10, 0)).start())
         deadline = time.monotonic() + settle_s
         while time.monotonic() < deadline:
             self.check_alive()

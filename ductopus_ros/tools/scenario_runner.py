@@ -112,6 +112,7 @@ class Runner:
         self.latest_state: Any = None
         self.latest_truth: Any = None
         self.latest_slots: Any = None
+        self.estimates: dict[int, float] = {}   # slot -> last finite estimate while magnetised
         self.slots_t = -math.inf
         self.latest_loads: Any = None
         self.latest_eso: Any = None
@@ -164,6 +165,9 @@ class Runner:
         with self.lock:
             self.latest_slots = msg
             self.slots_t = self.now()
+            for s in msg.slots:
+                if math.isfinite(s.estimated_mass) and s.magnet != s.MAGNET_OFF:
+                    self.estimates[int(s.slot)] = float(s.estimated_mass)
 
     def _on_loads(self, msg: Any) -> None:
         with self.lock:
@@ -586,7 +590,8 @@ class Flight:
             truth_used = self.r.measure == "truth" or (
                 self.r.measure == "auto" and len(self.r.log.truth_t) > 10)
         # A paired load shows its whole mass on both of its slots (slot manager and sim alike).
-        est = {int(x.slot): float(x.estimated_mass) for x in slots.slots} if slots is not None else {}
+        with self.r.lock:
+            est = dict(self.r.estimates)
         dropped = {int(x.slot) for x in slots.slots if x.load == x.LOAD_DROPPED} \
             if slots is not None else set()
         held_true: dict[int, float] = {}
@@ -641,6 +646,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-o", "--metrics", help="write the metrics JSON here")
     ap.add_argument("--table", help="write the results table (text) here; a .md twin next to it")
     ap.add_argument("--stages", help="write the stage times here (plot_bag --stages, epoch seconds)")
+    ap.add_argument("--series", help="write the sampled signals (t, reference, measured, vane "
+                    "torque) as .npz here, for plots and checks")
     ap.add_argument("--vehicle", help="vehicle parameter file (default: the package's ductopus.yaml)")
     ap.add_argument("--measure", choices=("auto", "state", "truth"), default="auto",
                     help="score against `state` or the sim's truth (auto: truth when published)")
@@ -685,6 +692,13 @@ def main(argv: list[str] | None = None) -> int:
             Path(opts.table).parent.mkdir(parents=True, exist_ok=True)
             Path(opts.table).write_text(text + "\n")
             Path(opts.table).with_suffix(".md").write_text(res.table(markdown=True) + "\n")
+        if opts.series:
+            t, ref, meas = flight.series()
+            with runner.lock:
+                vt = np.array(runner.log.vane_t)
+                vv = np.array(runner.log.vane).reshape(-1, 2)
+            np.savez_compressed(opts.series, t=t, reference=ref, measured=meas, vane_t=vt,
+                                vane_torque_xy=vv, attach_t=np.array([a.t_attach for a in flight.attaches]))
         if opts.stages:
             Path(opts.stages).parent.mkdir(parents=True, exist_ok=True)
             Path(opts.stages).write_text(json.dumps({"time_base": "epoch", "stages": [

@@ -1,0 +1,64 @@
+"""composed: several ductopus nodes in ONE process under one executor (a component container).
+
+    python -m ductopus_ros.tools.composed mocap_ingest attitude_controller actuator_allocator \\
+        mavlink_bridge -- --ros-args --params-file ...
+
+The same node classes as the separate executables (``ductopus_ros.nodes.*``), constructed in one
+process and spun by one multi-threaded executor, as ``rclcpp_components`` containers do for C++
+nodes: messages between them still go through the middleware, but no process boundary, no extra
+Python interpreters, one GIL. Used by ``scripts/bench_pipeline.py`` to compare with the
+separate-process graph. ``--ros-args`` apply to every node (use node-specific parameter files).
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+from typing import Sequence
+
+NODE_CLASSES = {
+    "mocap_ingest": ("ductopus_ros.nodes.mocap_ingest", "MocapIngest"),
+    "attitude_controller": ("ductopus_ros.nodes.attitude_controller", "AttitudeControllerNode"),
+    "actuator_allocator": ("ductopus_ros.nodes.actuator_allocator", "ActuatorAllocatorNode"),
+    "mavlink_bridge": ("ductopus_ros.nodes.mavlink_bridge", "MavlinkBridge"),
+    "slot_manager": ("ductopus_ros.nodes.slot_manager", "SlotManagerNode"),
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+
+    args = list(sys.argv if argv is None else argv)
+    split = args.index("--") if "--" in args else len(args)
+    wanted = args[1:split]
+    unknown = [w for w in wanted if w not in NODE_CLASSES]
+    if not wanted or unknown:
+        print(f"[composed] give node names from {', '.join(NODE_CLASSES)}; unknown: {unknown}",
+              file=sys.stderr)
+        return 2
+    rclpy.init(args=[args[0], *args[split + 1:]])
+    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+    nodes = []
+    executor = MultiThreadedExecutor(num_threads=len(wanted) + 1)
+    try:
+        for name in wanted:
+            module, cls = NODE_CLASSES[name]
+            node = getattr(importlib.import_module(module), cls)()
+            nodes.append(node)
+            executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for node in reversed(nodes):
+            close = getattr(node, "close", None)
+            if callable(close):
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,297 @@
+#!/usr/bin/env python3
+"""Pipeline latency: mocap frame -> MAVLink actuator frame, through all the processes.
+
+    scripts/bench_pipeline.py [--seconds 8] [--json out.json] [--no-composed]
+
+This process plays the two pieces of hardware at the ends of the chain, on loopback:
+
+* **Motive**: :class:`core.natnet_server.MotiveServer` streams NatNet 4.1 frames at 120 or 240 Hz,
+  each stamped mid-exposure = the moment it is sent;
+* **the flight board**: :class:`core.board_standin.BoardStandin` receives the bridge's
+  SET_ACTUATOR_CONTROL_TARGET frames (a thread blocks on its socket and stamps each arrival).
+
+In between run the real executables as separate processes, exactly as in the demo:
+``mocap_ingest`` (NatNet client) -> ``attitude_controller`` (at 200 or 500 Hz) ->
+``actuator_allocator`` -> ``mavlink_bridge``, plus ``bag_record`` on ``state`` and
+``actuators/command`` to see inside. A frame's path is followed by its stamps: the bridge sends
+the ActuatorCommand header stamp as ``time_usec``; that command's ``source_stamp`` is the state's
+capture stamp, i.e. the NatNet frame. Latency = board arrival - NatNet send of that frame, taken
+for the first actuator frame of each mocap frame (the controller steps on every state at once).
+Where the time goes: send -> state published (mocap_ingest), state -> command stamped (controller
++ allocator), command -> board arrival (bridge and the UDP hop). The gap between consecutive
+actuator frames at the board is compared with the control period.
+
+With ``--composed`` (default on) the same four node classes also run in one process under one
+executor (``ductopus_ros.tools.composed``), as a component container would. The chain gets the
+real-time priority a flight computer would give it (as in scripts/demo) when permitted.
+
+Goals (issue 9): p99 <= 2 ms; gap p99 <= period + 0.5 ms. The last line of stdout is a JSON
+summary that scripts/bench collects.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from ductopus_ros import names as N  # noqa: E402
+from ductopus_ros.core import frames as F  # noqa: E402
+from ductopus_ros.core.board_standin import BoardStandin  # noqa: E402
+from ductopus_ros.core.natnet_server import MotiveServer  # noqa: E402
+from ductopus_ros.tools.demo_graph import Graph, GraphOptions, Proc, lib_dir  # noqa: E402
+
+CHAIN = ("mocap_ingest", "attitude_controller", "actuator_allocator", "mavlink_bridge")
+
+
+def percentiles(x: np.ndarray) -> dict[str, float]:
+    if x.size == 0:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan, "n": 0}
+    return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)),
+            "max": float(np.max(x)), "n": int(x.size)}
+
+
+class Ends:
+    """Motive at one end, the board at the other, both in this process."""
+
+    def __init__(self, mocap_rate_hz: float, natnet_port: int, mavlink_port: int) -> None:
+        self.rate = mocap_rate_hz
+        self.server = MotiveServer(bind_address="127.0.0.1", command_port=natnet_port,
+                                   data_port=0, frame_rate_hz=mocap_rate_hz,
+                                   clock=time.monotonic)
+        self.arrivals: list[tuple[float, int]] = []      # (time.time(), time_usec)
+        self.board = BoardStandin(f"udpin:127.0.0.1:{mavlink_port}", watchdog_timeout_s=0.5,
+                                  require_arm=False, on_actuator=self._on_actuator)
+        self.sent: list[tuple[float, int]] = []          # (time.time() at send, frame number)
+        self._stop = threading.Event()
+        self._board_thread = threading.Thread(target=self._board_loop, daemon=True)
+        self._mocap_thread = threading.Thread(target=self._mocap_loop, daemon=True)
+
+    def _on_actuator(self, time_usec: int, rotor: np.ndarray, vane: np.ndarray) -> None:
+        self.arrivals.append((self._now, time_usec))
+
+    def _board_loop(self) -> None:
+        import select
+
+        fd = self.board.conn.port.fileno()
+        last_tel = 0.0
+        while not self._stop.is_set():
+            r, _, _ = select.select([fd], [], [], 0.05)
+            self._now = time.time()
+            self.board.poll(time.monotonic())
+            mono = time.monotonic()
+            if mono - last_tel > 0.1:
+                last_tel = mono
+                self.board.send_telemetry(mono, roll=0.0, pitch=0.0, yaw=0.0,
+                                          rates_frd=(0.0, 0.0, 0.0), battery_voltage=16.0,
+                                          battery_current=1.0, magnet_duty=[0.0] * 8,
+                                          armed=False)
+
+    def _mocap_loop(self) -> None:
+        period = 1.0 / self.rate
+        pos, q_yup = F.ned_to_motive_yup(np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0, 0.0]))
+        # Motive rigid-body pose of a level vehicle 1 m up; Motive sends (x, y, z, w)
+        q_xyzw = (float(q_yup[1]), float(q_yup[2]), float(q_yup[3]), float(q_yup[0]))
+        p_m = tuple(float(v) for v in pos)
+        n = 0
+        t_next = time.monotonic()
+        while not self._stop.is_set():
+            self.server.poll()
+            now = time.monotonic()
+            if now < t_next:
+                time.sleep(min(t_next - now, 0.002))
+                continue
+            n += 1
+            t_wall = time.time()
+            self.server.send_frame(n, n * period, p_m, q_xyzw, True,
+                                   mid_exposure_ticks=self.server.ticks_now())
+            self.sent.append((t_wall, n))
+            t_next += period
+            if now - t_next > 0.1:        # far behind: skip, never burst
+                t_next = now + period
+
+    def start(self) -> "Ends":
+        self._now = time.time()
+        self._board_thread.start()
+        self._mocap_thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._board_thread.join(2)
+        self._mocap_thread.join(2)
+        self.server.close()
+        self.board.close()
+
+
+def read_bag(bag: Path) -> tuple[dict[int, float], list[tuple[float, float]]]:
+    """command header stamp (usec) -> source stamp (s); states: (header stamp s, publish time s)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    cmd: dict[int, float] = {}
+    states: list[tuple[float, float]] = []
+    for f in sorted(bag.glob("*.mcap")):
+        with open(f, "rb") as fh:
+            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            for _, ch, _, m in reader.iter_decoded_messages(
+                    topics=["/" + N.ACTUATORS, "/" + N.STATE]):
+                if ch.topic == "/" + N.ACTUATORS:
+                    usec = m.header.stamp.sec * 1_000_000 + m.header.stamp.nanosec // 1000
+                    cmd[usec] = m.source_stamp.sec + m.source_stamp.nanosec * 1e-9
+                else:
+                    st = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                    states.append((st, st + m.age))
+    return cmd, states
+
+
+def analyse(ends: Ends, cmd: dict[int, float], states: list[tuple[float, float]],
+            control_rate_hz: float, t_from: float) -> dict:
+    sent = np.array([s[0] for s in ends.sent if s[0] >= t_from])
+    arr = [(t, u) for t, u in ends.arrivals if t >= t_from]
+    period = 1.0 / ends.rate
+    lat, hop_bridge, first_of = [], [], set()
+    for t_recv, usec in arr:
+        src = cmd.get(usec)
+        if src is None or not math.isfinite(src) or sent.size == 0:
+            continue
+        i = int(np.argmin(np.abs(sent - src)))
+        if abs(sent[i] - src) > 0.5 * period or i in first_of:
+            continue
+        first_of.add(i)
+        lat.append(t_recv - sent[i])
+        hop_bridge.append(t_recv - usec * 1e-6)
+    st = np.array(states) if states else np.zeros((0, 2))
+    ingest = []
+    ctl = []
+    if st.size and sent.size:
+        for stamp, pub in st:
+            i = int(np.argmin(np.abs(sent - stamp)))
+            if abs(sent[i] - stamp) <= 0.5 * period:
+                ingest.append(pub - sent[i])
+        pubs = {round(s, 6): p for s, p in st}
+        for usec, src in cmd.items():
+            p = pubs.get(round(src, 6))
+            if p is not None and usec * 1e-6 >= t_from:
+                ctl.append(usec * 1e-6 - p)
+    t_arr = np.array([t for t, _ in arr])
+    gaps = np.diff(t_arr) if t_arr.size > 1 else np.zeros(0)
+    ms = lambda x: {k: (v * 1e3 if k != "n" else v) for k, v in percentiles(np.array(x)).items()}  # noqa: E731
+    return {"latency_ms": ms(lat), "ingest_ms": ms(ingest), "control_alloc_ms": ms(ctl),
+            "bridge_udp_ms": ms(hop_bridge), "gap_ms": ms(gaps),
+            "period_ms": 1e3 / control_rate_hz, "frames_sent": int(sent.size),
+            "actuator_frames": int(t_arr.size), "matched": len(lat)}
+
+
+def run_case(out: Path, control_rate_hz: float, mocap_rate_hz: float, seconds: float,
+             composed: bool) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    opts = GraphOptions(out_dir=out, record=False, nodes=() if composed else CHAIN,
+                        control_rate_hz=control_rate_hz, mocap_rate_hz=mocap_rate_hz)
+    graph = Graph(opts)
+    ends = Ends(mocap_rate_hz, graph.ports["natnet_command"], graph.ports["mavlink"]).start()
+    procs = []
+    try:
+        if composed:
+            cmd = [sys.executable, "-m", "ductopus_ros.tools.composed", *CHAIN, "--"]
+            args = []
+            for exe in CHAIN:
+                params, remaps = graph.node_params()[exe]
+                args += graph.ros_args(exe, params, remaps)[1:]
+            procs.append(Proc("composed", cmd + ["--ros-args", *args], graph.logs / "composed.log",
+                              graph.env, nice=opts.chain_nice,
+                              rt_priority=opts.chain_rt_priority).start())
+        else:
+            graph.start(settle_s=0.5)
+        rec = Proc("bag_record", [str(lib_dir() / "bag_record"), "-o", str(out / "bag"),
+                                  N.STATE, N.ACTUATORS], graph.logs / "bag_record.log", graph.env,
+                   nice=opts.other_nice, rt_priority=max(opts.chain_rt_priority - 10, 0)).start()
+        procs.append(rec)
+        # wait for the chain to deliver actuator frames, then measure
+        deadline = time.monotonic() + 40.0
+        while len(ends.arrivals) < 50 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        if len(ends.arrivals) < 50:
+            raise RuntimeError(f"no actuator frames reached the board within 40 s; logs in {graph.logs}")
+        time.sleep(1.0)
+        t_from = time.time()
+        time.sleep(seconds)
+        t_to = time.time()
+    finally:
+        for p in procs:
+            p.stop()
+        graph.stop()
+        ends.stop()
+    cmd_map, states = read_bag(out / "bag")
+    ends.arrivals = [a for a in ends.arrivals if a[0] <= t_to]
+    ends.sent = [s for s in ends.sent if s[0] <= t_to]
+    res = analyse(ends, cmd_map, states, control_rate_hz, t_from)
+    res.update(control_rate_hz=control_rate_hz, mocap_rate_hz=mocap_rate_hz,
+               variant="composed" if composed else "processes")
+    return res
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=8.0, help="measurement time per case")
+    ap.add_argument("--json", help="write all results here")
+    ap.add_argument("--no-composed", action="store_true", help="skip the one-process variant")
+    ap.add_argument("--out", default=str(ROOT / "output" / "bench_pipeline"))
+    opts = ap.parse_args()
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    try:   # this process is Motive and the board: hardware, above the software under test
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(30))
+    except (OSError, AttributeError):
+        pass
+    cases = [(200.0, 120.0), (200.0, 240.0), (500.0, 120.0), (500.0, 240.0)]
+    variants = [False] + ([] if opts.no_composed else [True])
+    results = []
+    load0 = os.getloadavg()[0]
+    for composed in variants:
+        for ctl, moc in cases:
+            name = f"{'composed' if composed else 'processes'}-{int(ctl)}hz-mocap{int(moc)}"
+            try:
+                r = run_case(Path(opts.out) / name, ctl, moc, opts.seconds, composed)
+            except RuntimeError as exc:
+                print(f"{name}: FAILED: {exc}")
+                continue
+            results.append(r)
+            L, G = r["latency_ms"], r["gap_ms"]
+            print(f"{name:32s} latency p50 {L['p50']:.2f} p99 {L['p99']:.2f} max {L['max']:.2f} ms "
+                  f"(n {L['n']}) | gap p50 {G['p50']:.2f} p99 {G['p99']:.2f} max {G['max']:.2f} ms "
+                  f"(period {r['period_ms']:.1f}) | ingest p50 {r['ingest_ms']['p50']:.2f} "
+                  f"ctl+alloc p50 {r['control_alloc_ms']['p50']:.2f} "
+                  f"bridge p50 {r['bridge_udp_ms']['p50']:.2f} ms", flush=True)
+    load1 = os.getloadavg()[0]
+    print(f"machine load average {load0:.1f} -> {load1:.1f} on {os.cpu_count()} cores")
+    if opts.json:
+        Path(opts.json).write_text(json.dumps(results, indent=2))
+    rows = []
+    for r in results:
+        L, G = r["latency_ms"], r["gap_ms"]
+        ok_l = L["p99"] <= 2.0
+        ok_g = G["p99"] <= r["period_ms"] + 0.5
+        rows.append([f"pipeline {r['variant']} ctl {int(r['control_rate_hz'])} Hz mocap "
+                     f"{int(r['mocap_rate_hz'])} Hz",
+                     f"latency p50/p99/max {L['p50']:.2f}/{L['p99']:.2f}/{L['max']:.2f} ms; "
+                     f"gap p50/p99/max {G['p50']:.2f}/{G['p99']:.2f}/{G['max']:.2f} ms; "
+                     f"hops p50 ingest {r['ingest_ms']['p50']:.2f}, ctl+alloc "
+                     f"{r['control_alloc_ms']['p50']:.2f}, bridge {r['bridge_udp_ms']['p50']:.2f} ms",
+                     f"p99 <= 2 ms; gap p99 <= {r['period_ms'] + 0.5:.1f} ms",
+                     ("PASS" if ok_l else "FAIL") + "/" + ("PASS" if ok_g else "FAIL")])
+    print(json.dumps({"bench": "pipeline", "header": ["benchmark", "result", "goal", "latency/gap"],
+                      "rows": rows, "load": [load0, load1]}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
