@@ -15,7 +15,8 @@ Cases:
   onesided 65 g on an otherwise empty vehicle: 0.112 of 0.12 N m authority - the servo slew and
            the 0.008 N m margin bound any controller (shown for the record)
 
-Options: --full also flies the 25/35/45/65 g attach sequence in the 6-DOF core simulator
+Options: --graph [RATE_HZ ...] runs attitude_controller + actuator_allocator as processes and
+measures state -> actuators/command latency and command gaps; --full also flies the 25/35/45/65 g attach sequence in the 6-DOF core simulator
 (core/simulator.py CoreClosedLoop); --sweep runs the tuning sweep the defaults came from;
 --servo-rate changes the servo slew (unit/s) to show how much of the result is the actuator.
 """
@@ -137,6 +138,89 @@ def full_sim(vehicle: VehicleParams, noise_rad: float | None) -> None:
     print(f"{'65 g':14} {'PID/LADRC':10} {pp[-1, 0] / lp[-1, 0]:9.2f} {'':>6} {pp[-1, 1] / lp[-1, 1]:11.2f}")
 
 
+def graph_latency(rate_hz: float, seconds: float) -> None:
+    """attitude_controller + actuator_allocator as processes: state -> actuator command latency
+    (matched by source_stamp) and the gap between consecutive commands."""
+    import os
+    import threading
+
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
+    from harness import CONFIG, NodeProcess, RosPeer  # noqa: E402
+
+    from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState
+    from ductopus_ros import names
+    from std_srvs.srv import SetBool
+
+    peer = RosPeer("bench_control")
+    procs = [NodeProcess("attitude_controller", params_files=[CONFIG / "attitude_controller.yaml"],
+                         params={"scheduling.rate_hz": rate_hz}),
+             NodeProcess("actuator_allocator", params_files=[CONFIG / "actuator_allocator.yaml"])]
+    sent: dict[tuple[int, int], float] = {}
+    lat: list[float] = []
+    arrivals: list[float] = []
+
+    def on_cmd(m: ActuatorCommand) -> None:
+        now = time.perf_counter()
+        arrivals.append(now)
+        t = sent.pop((m.source_stamp.sec, m.source_stamp.nanosec), None)
+        if t is not None:
+            lat.append(now - t)
+
+    stop = threading.Event()
+    try:
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.wait_discoverable(peer, 60)
+        peer.node.create_subscription(ActuatorCommand, names.ACTUATORS, on_cmd, names.QOS_STREAM)
+        pub = peer.publisher(AttitudeState, names.STATE, names.QOS_STREAM)
+        sp_pub = peer.publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
+
+        def stream() -> None:
+            deadline = time.monotonic()
+            k = 0
+            while not stop.is_set():
+                m = AttitudeState()
+                m.header.stamp = peer.node.get_clock().now().to_msg()
+                m.orientation.w = 1.0
+                m.tracking_valid = True
+                sent[(m.header.stamp.sec, m.header.stamp.nanosec)] = time.perf_counter()
+                pub.publish(m)
+                if k % 12 == 0:
+                    sp = AttitudeSetpoint()
+                    sp.thrust = 15.6
+                    sp_pub.publish(sp)
+                k += 1
+                deadline += 1.0 / 120.0
+                stop.wait(max(deadline - time.monotonic(), 0.0))
+
+        th = threading.Thread(target=stream, daemon=True)
+        th.start()
+        t_end = time.monotonic() + 30.0
+        while time.monotonic() < t_end:
+            if peer.call(SetBool, names.ARM, SetBool.Request(data=True)).success:
+                break
+            time.sleep(0.1)
+        lat.clear()
+        arrivals.clear()
+        time.sleep(seconds)
+        stop.set()
+        th.join(2.0)
+        lt = np.array(lat) * 1e3
+        gaps = np.diff(np.array(arrivals)) * 1e3
+        print(f"graph at {rate_hz:g} Hz tick, 120 Hz states, {seconds:g} s: state -> actuators/command "
+              f"latency p50 {np.percentile(lt, 50):.2f} p99 {np.percentile(lt, 99):.2f} max "
+              f"{lt.max():.2f} ms (n={lt.size}); command gap p50 {np.percentile(gaps, 50):.2f} p99 "
+              f"{np.percentile(gaps, 99):.2f} max {gaps.max():.2f} ms (n={gaps.size})")
+    finally:
+        stop.set()
+        for p in procs:
+            if p.running():
+                p.stop(30.0)
+        peer.close()
+
+
 def sweep(vehicle: VehicleParams) -> None:
     print("tuning sweep on the 'spread' case (sorted by IAE)")
     rows = []
@@ -166,6 +250,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--servo-rate", type=float, default=None, help="servo slew, vane units/s")
     ap.add_argument("--full", action="store_true", help="also fly the 6-DOF core simulator")
     ap.add_argument("--sweep", action="store_true", help="run the tuning sweep")
+    ap.add_argument("--graph", type=float, nargs="*", metavar="RATE_HZ",
+                    help="also run the two nodes as processes and measure state -> command "
+                         "latency and command gaps at these tick rates (default 200 500)")
+    ap.add_argument("--graph-seconds", type=float, default=10.0)
     ap.add_argument("--mocap-noise", type=float, default=None,
                     help="--full: mocap attitude noise, rad (default: the emulator's)")
     args = ap.parse_args(argv)
@@ -179,6 +267,9 @@ def main(argv: list[str] | None = None) -> int:
         full_sim(vehicle, args.mocap_noise)
     if args.sweep:
         sweep(vehicle)
+    if args.graph is not None:
+        for rate in args.graph or [200.0, 500.0]:
+            graph_latency(rate, args.graph_seconds)
     return 0
 
 
