@@ -97,6 +97,7 @@ class SimNode(Node):
         self.clock_pub = self.create_publisher(Clock, names.CLOCK, 10) if p.clock.publish else None
         self.status_pub = None
         self.board = None
+        self._board_frames = 0
         if p.board.mode == "ros":
             self.status_pub = self.create_publisher(BoardStatus, names.BOARD_STATUS,
                                                     names.QOS_STREAM)
@@ -118,7 +119,9 @@ class SimNode(Node):
         self._awaited_stamp: float | None = None
         if p.lockstep:
             # event-driven: each arriving command steps; this timer only handles the timeout
-            self.create_timer(min(0.05, p.lockstep_timeout_s / 4), self._lockstep_watch)
+            # mavlink mode polls the link for the next target at 1 kHz
+            watch = 0.001 if p.board.mode == "mavlink" else min(0.05, p.lockstep_timeout_s / 4)
+            self.create_timer(watch, self._lockstep_watch)
             self._lockstep_step()
         else:
             self.create_timer(p.pacing_period_s, self._pace)
@@ -234,19 +237,24 @@ class SimNode(Node):
         self._after_advance()
         self._publish_loads(f"magnets {[round(float(d), 2) for d in msg.duty]}")
 
-    def _poll_board(self) -> None:
+    def _poll_board(self) -> bool:
+        """mavlink mode: apply what the board stand-in drives; True if a new actuator target came."""
         if self.board is None:
-            return
+            return False
         inputs = self.board.poll(self.sim.time())
+        new = inputs.actuator_frames != self._board_frames
+        self._board_frames = inputs.actuator_frames
         if inputs.rotor_speed_rad_s is not None and inputs.vane_angle is not None:
-            self.sim.set_demand(ActuatorDemand(tuple(inputs.rotor_speed_rad_s),
-                                               tuple(inputs.vane_angle), inputs.armed))
-        elif not inputs.armed and self.sim.armed:
+            if new or inputs.armed != self.sim.armed:
+                self.sim.set_demand(ActuatorDemand(tuple(inputs.rotor_speed_rad_s),
+                                                   tuple(inputs.vane_angle), inputs.armed))
+        elif not inputs.armed and self.sim.armed and not self.sim.holding_initial_hover:
             self.sim.set_demand(ActuatorDemand((0.0, 0.0), tuple(self.sim.vane), False))
         duties = [float(d) for d in inputs.magnet_duty]
         if duties != self.sim.payloads.magnets.commanded[:len(duties)]:
             self.sim.set_magnets(duties + [0.0] * (8 - len(duties)))
             self._publish_loads("magnets (board)")
+        return new
 
     # --- time --------------------------------------------------------------------------------
     def _pace(self) -> None:
@@ -268,7 +276,6 @@ class SimNode(Node):
             self._after_advance()
 
     def _lockstep_step(self) -> None:
-        self._poll_board()
         if self.natnet is not None:
             self.natnet.poll()
         self.sim.advance(max(1, int(round(self.p.lockstep_period_s / self.sim.dt_s))))
@@ -281,13 +288,10 @@ class SimNode(Node):
     def _lockstep_watch(self) -> None:
         if self.natnet is not None:
             self.natnet.poll()
-        if self.board is not None:
-            # mavlink mode: commands arrive on the link, not as ROS messages
-            before = self.sim.demands
-            self._poll_board()
-            if self.sim.demands != before:
-                self._lockstep_step()
-                return
+        if self.board is not None and self._poll_board():
+            # mavlink mode: the actuator target for the last step came over the link
+            self._lockstep_step()
+            return
         since = self._awaiting_since
         if since is not None and time.monotonic() - since > self.p.lockstep_timeout_s:
             self.lockstep_timeouts += 1
