@@ -8,9 +8,10 @@ thrust acting at the airframe reference point into a torque about the shifted CG
 the payload torque G_p (l_p + l_3) of Sec. IV-B arises).
 
 Integration is classical fourth-order Runge-Kutta at a fixed step (1 kHz by default) with the
-inputs held over the step (zero-order hold). The inner loop uses plain floats: for 3-vectors in
-CPython, numpy's per-call overhead costs more than the arithmetic (measured: 14 us per RK4 step
-with floats, several times that with numpy arrays).
+inputs held over the step (zero-order hold). The inner loop is an unrolled RK4 on plain floats:
+for 3-vectors in CPython numpy's per-call overhead costs more than the arithmetic. Measured on
+the project machine: about 8 us per step unloaded, ~12x faster than the same RK4 on numpy
+arrays and ~1.7x faster than a float version with list comprehensions.
 
 Ground contact: a flat floor at ``floor_z_ned_m``; the CG rests ``rest_height_m`` above it. On
 the floor the vehicle sits level and still (only yaw kept) until the upward force exceeds its
