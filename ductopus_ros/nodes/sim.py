@@ -84,6 +84,7 @@ class SimNode(Node):
         self.lockstep_steps = 0
         self.lockstep_timeouts = 0
         self.lockstep_superseded = 0
+        self.pacing_resets = 0
         self.poses_published = 0
         self.natnet_frames = 0
         self._diag_prev = (time.monotonic(), 0.0)
@@ -263,6 +264,7 @@ class SimNode(Node):
         behind = target - self.sim.time()
         if behind > 0.25 * max(1.0, self.p.real_time_factor):
             # fell behind by more than 0.25 s of simulated time: drop the debt, don't spiral
+            self.pacing_resets += 1
             self._wall_start = time.monotonic()
             self._sim_start = self.sim.time()
             target = self.sim.time() + self.sim.dt_s
@@ -455,7 +457,8 @@ class SimNode(Node):
             "commands_received": self.commands_received, "commands_rejected": self.commands_rejected,
             "watchdog_trips": sim.watchdog_trips, "lockstep_steps": self.lockstep_steps,
             "lockstep_timeouts": self.lockstep_timeouts,
-            "lockstep_superseded": self.lockstep_superseded, "mocap_frames": m.frames_captured,
+            "lockstep_superseded": self.lockstep_superseded,
+            "pacing_resets": self.pacing_resets, "mocap_frames": m.frames_captured,
             "mocap_dropped": m.frames_dropped, "mocap_untracked": m.frames_untracked,
             "poses_published": self.poses_published, "natnet_frames": self.natnet_frames,
             "battery_v": f"{sim.battery_voltage_v:.2f}", "last_event": self._last_event,
