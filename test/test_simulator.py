@@ -217,3 +217,17 @@ def test_config_sim_yaml_is_valid_and_equals_the_dataclass_defaults():
         P.from_flat(SimConfig, {"mocap.rate_hz": 0.0})
     with pytest.raises(P.ParameterError, match="board.mode"):
         P.from_flat(SimNodeParams, {"board.mode": "serial"})
+
+
+def test_core_closed_loop_is_reproducible_with_the_same_seeds():
+    cfg = dataclasses.replace(HOVER, gust=GustParams(torque_std_n_m=0.005), seed=3,
+                              mocap=MocapParams(attitude_noise_rad=1e-4, dropout_probability=0.05,
+                                                seed=9))
+    logs = []
+    for _ in range(2):
+        sim, loop = _closed_loop(cfg)
+        logs.append(loop.run(1.0, Setpoint(thrust_n=V.hover_thrust_n)))
+    a, b = logs
+    assert np.array_equal(a.time_s, b.time_s) and np.array_equal(a.roll, b.roll)
+    assert np.array_equal(a.torque_frd, b.torque_frd)
+    assert np.abs(a.roll).max() > 0.0          # the gusts and noise did act
