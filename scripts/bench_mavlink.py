@@ -141,8 +141,11 @@ def main() -> int:
             raise
         wait_until(lambda: pub.get_subscription_count() > 0, 10.0, what="bridge subscribed")
         publish_at(peer, pub, 200.0, 1.0)  # warm-up
+        load = os.getloadavg()
+        results["loadavg"] = load
         print(f"mavlink_bridge latency: actuators/command publish -> frame applied in the board "
-              f"stand-in (UDP loopback, {args.seconds:g} s per rate)")
+              f"stand-in (UDP loopback, {args.seconds:g} s per rate; load average "
+              f"{load[0]:.1f} on {os.cpu_count()} cores)")
         for rate in (200.0, 500.0):
             board.reset()
             board.record = True
@@ -157,21 +160,26 @@ def main() -> int:
                                              max_ms=pmax, loss=1 - got / n)
             print(f"  {rate:5.0f} Hz: published {n:6d} applied {got:6d} ({got / n:6.1%})  "
                   f"p50 {p50:6.3f} ms  p99 {p99:6.3f} ms  max {pmax:6.3f} ms")
-        # sustained rate: publish as fast as we can
-        board.reset()
-        board.record = True
-        t0 = time.monotonic()
-        n = publish_at(peer, pub, 0.0, args.seconds)
-        dt = time.monotonic() - t0
-        time.sleep(0.1)
-        board.record = False
-        got = len(board.latencies)
-        lat = np.array(board.latencies) * 1e3
-        results["max_rate"] = dict(published_per_s=n / dt, applied_per_s=got / dt,
-                                   ratio=got / n if n else float("nan"),
-                                   p50_ms=float(np.percentile(lat, 50)) if got else float("nan"))
-        print(f"  flat out: published {n / dt:7.0f} /s, applied {got / dt:7.0f} frames/s "
-              f"(ratio {got / max(n, 1):.2f}; latest-wins drops the rest), p50 {results['max_rate']['p50_ms']:.3f} ms")
+        # sustained rate: offered 1000 / 2000 / 4000 Hz, what reaches the board per second
+        best = 0.0
+        for rate in (1000.0, 2000.0, 4000.0):
+            board.reset()
+            board.record = True
+            t0 = time.monotonic()
+            n = publish_at(peer, pub, rate, args.seconds)
+            dt = time.monotonic() - t0
+            time.sleep(0.1)
+            board.record = False
+            got = len(board.latencies)
+            lat = np.array(board.latencies) * 1e3
+            p50 = float(np.percentile(lat, 50)) if got else float("nan")
+            results[f"offered_{int(rate)}Hz"] = dict(published_per_s=n / dt, applied_per_s=got / dt,
+                                                     ratio=got / max(n, 1), p50_ms=p50)
+            best = max(best, got / dt)
+            print(f"  offered {rate:5.0f} Hz: published {n / dt:6.0f}/s, applied {got / dt:6.0f} "
+                  f"frames/s ({got / max(n, 1):6.1%}; latest wins drops the rest), p50 {p50:.3f} ms")
+        results["sustained_frames_per_s"] = best
+        print(f"  sustained: {best:.0f} actuator frames/s reach the board")
         ok = results["200Hz"]["p99_ms"] <= 2.0 and results["500Hz"]["p99_ms"] <= 2.0
         print(f"  issue 9 budget p99 <= 2 ms for the bridge hop: {'met' if ok else 'NOT met'} "
               f"(200 Hz {results['200Hz']['p99_ms']:.3f} ms, 500 Hz {results['500Hz']['p99_ms']:.3f} ms)")

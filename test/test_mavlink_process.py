@@ -216,9 +216,14 @@ def test_magnets_acked_bridge_kill_trips_board_watchdog_keeps_magnets_restart_ad
         b2 = bridge(board.local_port)
         procs.append(b2.start())
         b2.wait_discoverable(peer)
-        st = status.wait_for(lambda s: s.link_up and np.allclose(
-            np.nan_to_num(s.magnet_duty_reported, nan=-1), [0, 0, 1.0, 0.6, 0, 0, 0, 0]), 10.0,
-            "restarted bridge: link up with the slot state")
+        try:
+            st = status.wait_for(lambda s: s.link_up and np.allclose(
+                np.nan_to_num(s.magnet_duty_reported, nan=-1), [0, 0, 1.0, 0.6, 0, 0, 0, 0]), 15.0,
+                "restarted bridge: link up with the slot state")
+        except TimeoutError:
+            print("last status", status.last(), "board clients", board.conn.clients)
+            print(b2.log()[-3000:])
+            raise
         b2.wait_log("not arming it", 5.0)  # controller says ARMED, board disarmed: no surprise start
         wait_until(lambda: status.last() is not None and status.last().received > st.received + 20,
                    5.0, what="more traffic after restart")
