@@ -119,6 +119,13 @@ def run_rate(peer, rate_hz: float, seconds: float) -> dict:
         peer.node.destroy_subscription(sub)
         peer.node.destroy_subscription(dsub)
     e2e = [(received[k] - t) * 1e3 for k, t in sends.items() if k in received]
+    # where the slow ones are: worst e2e latency per second of the run
+    per_s: dict[int, float] = {}
+    t_first = min(sends.values()) if sends else 0.0
+    for k, t in sends.items():
+        if k in received:
+            b = int(t - t_first)
+            per_s[b] = max(per_s.get(b, 0.0), (received[k] - t) * 1e3)
     return {
         "rate_hz": rate_hz, "seconds": seconds, "frames_sent": len(sends),
         "states_received": sum(1 for k in sends if k in received),
@@ -128,6 +135,7 @@ def run_rate(peer, rate_hz: float, seconds: float) -> dict:
         "ingest_max_ms": float(d["latency_max_ms"]),
         "e2e_p50_ms": _pct(e2e, 50), "e2e_p99_ms": _pct(e2e, 99),
         "cpu_percent_of_core": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
+        "e2e_max_ms_per_second": [round(per_s[b], 2) for b in sorted(per_s)],
         "node_counters": {k: d[k] for k in (
             "samples", "gaps", "missed_frames", "repeats", "out_of_order", "jumps",
             "implausible_stamps", "stale_events", "age_p50_ms", "age_p99_ms") if k in d},
@@ -165,6 +173,7 @@ def main() -> int:
           " state received by a subscriber in another process; CPU in % of one core")
     for r in results:
         print(f"{r['rate_hz']:.0f} Hz node counters: {r['node_counters']}")
+        print(f"{r['rate_hz']:.0f} Hz worst e2e per second (ms): {r['e2e_max_ms_per_second']}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

@@ -80,6 +80,7 @@ class ClientStats:
     unsolicited: int = 0              # server info / model definitions nobody asked for
     socket_errors: int = 0
     kernel_drops: int = 0             # datagrams the kernel dropped (receive buffer full)
+    backlog_batches: int = 0          # polls that found more than one frame queued
 
     def count_error(self, exc: Exception) -> None:
         self.decode_errors += 1
@@ -238,10 +239,14 @@ class NatNetClient:
 
     # --- receiving ----------------------------------------------------------------------
     def poll(self, timeout_s: float,
-             on_frame: Callable[[ReceivedFrame], None] | None = None) -> list[ReceivedFrame]:
-        """Wait up to ``timeout_s`` for datagrams and handle all that are queued. Frames carrying
-        the configured rigid body go to ``on_frame`` as soon as each is decoded (lowest latency)
-        or, without a callback, are returned in arrival order."""
+             on_frame: Callable[[ReceivedFrame, bool], None] | None = None) -> list[ReceivedFrame]:
+        """Wait up to ``timeout_s`` for datagrams and handle all that are queued.
+
+        Frames carrying the configured rigid body go, in arrival order, to
+        ``on_frame(frame, newest)`` where ``newest`` is true for the last one of what was
+        queued — a receiver that fell behind (a starved process) can then run every frame
+        through its checks but publish only the newest ("latest wins"). Without a callback the
+        frames are returned."""
         try:
             readable, _, _ = select.select(self._sockets, [], [], max(0.0, timeout_s))
         except (OSError, ValueError):
@@ -259,10 +264,14 @@ class NatNetClient:
                     break
                 got = self.handle_datagram(data, addr, t_rx)
                 if got is not None:
-                    if on_frame is not None:
-                        on_frame(got)
-                    else:
-                        out.append(got)
+                    out.append(got)
+        if on_frame is not None:
+            last = len(out) - 1
+            if last > 0:
+                self.stats.backlog_batches += 1
+            for i, rf in enumerate(out):
+                on_frame(rf, i == last)
+            return []
         return out
 
     def handle_datagram(self, data: bytes, addr: tuple[str, int],

@@ -70,6 +70,8 @@ class MocapIngest(Node):
         self.clock_map: ClockMapper | None = None
         self._echo_seen = 0
         self.unstamped = 0
+        self.superseded = 0          # states not published: a newer frame was already queued
+        self._pending: tuple[VehicleState, float] | None = None
         if p.source == "natnet":
             self.source_code = AttitudeState.SOURCE_NATNET
             n = p.natnet
@@ -217,7 +219,9 @@ class MocapIngest(Node):
             self.clock_map.observe_echo(e.send_time_s, e.recv_time_s, e.server_ticks)
         self._check_stale(time.time())
 
-    def _on_frame(self, rf: ReceivedFrame) -> None:
+    def _on_frame(self, rf: ReceivedFrame, newest: bool = True) -> None:
+        """One frame through the pipeline; published if it is the newest of what was queued
+        (a node that fell behind catches up instead of publishing a backlog: latest wins)."""
         f = rf.frame
         b = rf.body
         cm = self.clock_map
@@ -242,7 +246,13 @@ class MocapIngest(Node):
                             rf.recv_time_s, f.frame_number, b.mean_error_m)
         st = self.pipeline.process(sample)
         if st is not None:
-            self._publish_state(st, rf.recv_time_s)
+            if self._pending is not None:
+                self.superseded += 1
+            self._pending = (st, rf.recv_time_s)
+        if newest and self._pending is not None:
+            st, recv = self._pending
+            self._pending = None
+            self._publish_state(st, recv)
 
     # --- PoseStamped -----------------------------------------------------------------------
     def _on_pose(self, msg: PoseStamped) -> None:
@@ -319,6 +329,7 @@ class MocapIngest(Node):
                 "model_requests": cs.model_requests, "models_changed": cs.models_changed_events,
                 "echoes": cs.echoes_received, "socket_errors": cs.socket_errors,
                 "socket_drops": cs.kernel_drops, "unsolicited": cs.unsolicited,
+                "backlog_batches": cs.backlog_batches, "superseded": self.superseded,
                 "clock_offset_s": (f"{self.clock_map.offset_s():.6f}" if self.clock_map and
                                    self.clock_map.offset_s() is not None else ""),
             })
