@@ -101,7 +101,7 @@ class SimNode(Node):
         self._board_frames = 0
         if p.board.mode == "ros":
             self.status_pub = self.create_publisher(BoardStatus, names.BOARD_STATUS,
-                                                    names.QOS_STREAM)
+                                                    names.TOPIC_QOS[names.BOARD_STATUS])
             self.create_subscription(ActuatorCommand, names.ACTUATORS, self._on_actuators,
                                      names.QOS_STREAM)
             self.create_subscription(MagnetCommand, names.MAGNETS, self._on_magnets,
@@ -235,7 +235,7 @@ class SimNode(Node):
         if bad:
             self.get_logger().warning(f"magnet command {msg.sequence}: {bad} non-finite duties "
                                       "ignored (those slots keep their duty)")
-        self._after_advance()
+        self._handle_events()
         self._publish_loads(f"magnets {[round(float(d), 2) for d in msg.duty]}")
 
     def _poll_board(self) -> bool:
@@ -324,9 +324,13 @@ class SimNode(Node):
                                       rates_frd=tuple(st.body_rate_frd),
                                       battery_voltage=sim.battery_voltage_v,
                                       battery_current=sim.battery_current_a,
-                                      magnet_duty=sim.payloads.magnets.effective,
+                                      magnet_duty=sim.payloads.magnets.commanded,
                                       armed=sim.armed, battery_remaining=sim.battery_remaining)
-        events = sim.pop_events()
+        self._handle_events()
+
+    def _handle_events(self) -> None:
+        """Log loads that fell and publish the new slot contents."""
+        events = self.sim.pop_events()
         for ev in events:
             self.get_logger().warning(
                 f"load {ev.load.mass_kg * 1e3:.0f} g on slot {'+'.join(map(str, ev.load.slots))} "
