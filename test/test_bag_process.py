@@ -156,8 +156,9 @@ def _sequences(bag: Path) -> dict[str, list[int]]:
 def test_records_5000_msgs_per_s_over_10_topics_without_loss(peer, procs, tmp_path: Path) -> None:
     topics = [f"/bench/seq_{i:02d}" for i in range(10)]
     # -a with -x: every topic but the graph's own (/rosout, /parameter_events of all nodes)
+    # and split every second: the sequences must run on across the files without a gap
     rec, bag = recorder(tmp_path, "-a", "-x", "^/(rosout|parameter_events)$",
-                        "--storage-preset-profile", "zstd_fast")
+                        "--storage-preset-profile", "zstd_fast", "--max-bag-duration", "1")
     procs.append(rec.start())
     rec.wait_discoverable(peer)
     pub = _bench_publisher(10, 500.0, 2.5)
@@ -171,6 +172,11 @@ def test_records_5000_msgs_per_s_over_10_topics_without_loss(peer, procs, tmp_pa
     assert sorted(seqs) == topics
     for t in topics:
         assert seqs[t] == list(range(sent)), f"{t}: lost {sent - len(set(seqs[t]))}"
+    meta = rb.read_metadata(bag)
+    assert len(meta["relative_file_paths"]) >= 3
+    assert meta["relative_file_paths"] == [f"bag_{i}.mcap" for i in range(len(meta["files"]))]
+    assert sum(f["message_count"] for f in meta["files"]) == 10 * sent
+    assert all(f["message_count"] > 0 for f in meta["files"])   # idle start is not a file
 
 
 def test_kill9_then_recover_keeps_everything_up_to_last_chunk(peer, procs, tmp_path: Path) -> None:

@@ -190,14 +190,15 @@ def test_split_by_size_and_duration_keeps_every_message_in_order(tmp_path: Path)
         frames = [r.deserialize(raw, c.msgtype).frame_number for c, t, raw in r.messages()
                   if c.topic == "/state"]
     assert frames == list(range(3000))
-    # duration split with an injected clock: 1 s per message, split every 10 s
-    clock = iter(range(100)).__next__
+    # duration split with an injected clock: 1 s per message (t = 1, 2, ...), a new file 10 s
+    # after the first message of the current one, as rosbag2 counts it
+    clock = iter(range(1, 100)).__next__
     w = rb.BagWriter(tmp_path / "timed", rb.WriterOptions(max_bag_duration_s=10.0), clock=clock)
     w.add_topic(topic("/n", U64_T, LATCHED))
     for k in range(35):
         w.write("/n", T0 + k, serialize_message(UInt64(data=k)))
     info = w.close()
-    assert [f["message_count"] for f in info["files"]] == [9, 10, 10, 6]
+    assert [f["message_count"] for f in info["files"]] == [10, 10, 10, 5]
     values = [m.ros_msg.data for f in info["relative_file_paths"]
               for m in read_ros2_messages(str(tmp_path / "timed" / f))]
     assert values == list(range(35))

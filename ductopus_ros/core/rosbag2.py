@@ -385,7 +385,7 @@ class BagWriter:
         self._channel_of: dict[str, int] = {}
         self._writer: Writer | None = None
         self._stream: _CountingFile | None = None
-        self._file_opened_at = 0.0
+        self._file_first_message_at = 0.0
         self._chunk_open_since: float | None = None
         self._closed = False
         self._open_file()
@@ -410,7 +410,7 @@ class BagWriter:
         self._channel_of = {}
         for t in self.topics.values():
             self._register(t)
-        self._file_opened_at = self._clock()
+        self._file_first_message_at = 0.0  # clock time of the file's first message
         self._chunk_open_since = None
 
     def _register(self, t: TopicInfo) -> int:
@@ -465,15 +465,19 @@ class BagWriter:
             raise BagError(f"topic {topic!r} was not added with add_topic")
         now = self._clock()
         o = self.options
-        if (o.max_bag_duration_s and now - self._file_opened_at >= o.max_bag_duration_s) or \
+        # as rosbag2: a file's duration counts from its first message; never split an empty file
+        if self.files[-1].message_count and (
+                (o.max_bag_duration_s and now - self._file_first_message_at >= o.max_bag_duration_s) or
                 (o.max_bag_size_bytes and self._stream is not None and
-                 self._stream.written >= o.max_bag_size_bytes and self.files[-1].message_count):
+                 self._stream.written >= o.max_bag_size_bytes)):
             self.split()
             cid = self._channel_of[topic]
         assert self._writer is not None
         self._writer.add_message(channel_id=cid, log_time=int(log_time_ns), data=data,
                                  publish_time=int(publish_time_ns if publish_time_ns is not None
                                                   else log_time_ns), sequence=sequence)
+        if not self.files[-1].message_count:
+            self._file_first_message_at = now
         self.counts[topic] += 1
         self.files[-1].add(int(log_time_ns))
         if self._chunk_open_since is None:
