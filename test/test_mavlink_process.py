@@ -387,6 +387,36 @@ def test_rc_channels_become_joy_mocap_is_forwarded_ned_and_statustext_is_logged(
     with pump.lock:
         pump.board.statustext("magnet bank 12 V ok", mav.MAV_SEVERITY_WARNING)
     b.wait_log("board: magnet bank 12 V ok", 5.0)
+    # run-time parameters: the RC map may change live, the link may not
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    def set_param(name, value):
+        req = SetParameters.Request()
+        v = ParameterValue()
+        if isinstance(value, str):
+            v.type, v.string_value = ParameterType.PARAMETER_STRING, value
+        else:
+            v.type, v.integer_array_value = ParameterType.PARAMETER_INTEGER_ARRAY, value
+        req.parameters = [Parameter(name=name, value=v)]
+        return peer.call(SetParameters, "/mavlink_bridge/set_parameters", req).results[0]
+    r = set_param("link.connection", "udpout:127.0.0.1:9")
+    assert not r.successful and "restart mavlink_bridge" in r.reason
+    r = set_param("maps.rc.axis_reverse", [1, 0, 0, 0])
+    assert r.successful, r.reason
+    joy.clear()
+    msg = joy.wait_for(lambda m: len(m.axes) == 4, 10.0, "rc/joy after the map change")
+    assert msg.axes[0] == pytest.approx(-0.5)
+    # a NaN actuator command is dropped whole, not sent as a guess
+    from ductopus_interfaces.msg import ActuatorCommand
+    act = peer.publisher(ActuatorCommand, names.ACTUATORS, names.TOPIC_QOS[names.ACTUATORS])
+    bad = ActuatorCommand()
+    bad.armed = True
+    bad.rotor_speed = [float("nan"), 900.0]
+    frames_before = pump.get().actuator_frames
+    wait_until(lambda: (act.publish(bad), "non-finite values" in b.log())[1], 10.0, 0.05,
+               "the bridge to drop the NaN command")
+    assert pump.get().actuator_frames == frames_before
     b.stop_clean()
 
 

@@ -14,12 +14,14 @@ Thin wiring around :class:`ductopus_ros.core.mavlink_link.MavlinkLink`:
 """
 from __future__ import annotations
 
+import array
 import math
 import select
 import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import SetParametersResult
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
@@ -34,6 +36,8 @@ from ..core.params import ParameterError
 
 OK, WARN, ERROR = 0, 1, 2
 _FLYING = (EsoState.MODE_ARMED, EsoState.MODE_FAILSAFE)
+#: parameters that may change while running (everything else is fixed at start-up)
+_LIVE_PREFIXES = ("maps.rc.", "publish_rc")
 
 
 class MavlinkBridge(Node):
@@ -63,6 +67,7 @@ class MavlinkBridge(Node):
         if self.params.forward_mocap:
             self.create_subscription(PoseStamped, names.MOCAP_POSE, self._on_pose,
                                      names.TOPIC_QOS[names.MOCAP_POSE])
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self._mode: int | None = None
         self._rotors_enabled = True
         self._rejected_inputs = 0
@@ -80,15 +85,50 @@ class MavlinkBridge(Node):
             f"board {p.target_system}/{p.target_component}, magnets by {self.params.maps.magnets.method}, "
             f"signing {'required' if p.require_signing else ('on' if key else 'off')}")
 
+    def _on_set_parameters(self, changes: list) -> SetParametersResult:
+        """Only the RC map and the RC/mocap switches change at run time; the link parameters
+        (connection, ids, signing, timeouts, maps shared with the board) need a restart."""
+        from ..core import params as P
+
+        keys = set(P.to_flat(BridgeParams()))
+        # array parameters arrive as array.array: give the validator lists
+        mine = {c.name: (list(c.value) if isinstance(c.value, (array.array, tuple)) else c.value)
+                for c in changes if c.name in keys}
+        if not mine:
+            return SetParametersResult(successful=True)
+        fixed = sorted(k for k in mine if not k.startswith(_LIVE_PREFIXES))
+        if fixed:
+            return SetParametersResult(successful=False, reason=(
+                f"{', '.join(fixed)}: applied at start-up only (the board must agree); "
+                "restart mavlink_bridge with the new value"))
+        try:
+            new = node_util.read_dataclass(self, BridgeParams, overrides=mine)
+        except ParameterError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.params = new
+        with self._lock:
+            self.link.maps = new.maps
+        return SetParametersResult(successful=True)
+
     # --- inputs ---------------------------------------------------------------------------------
     def _on_actuators(self, msg: ActuatorCommand) -> None:
         now = time.monotonic()
+        rotor, vane = msg.rotor_speed, msg.vane_angle
+        if not (math.isfinite(rotor[0]) and math.isfinite(rotor[1]) and math.isfinite(vane[0])
+                and math.isfinite(vane[1]) and math.isfinite(vane[2]) and math.isfinite(vane[3])):
+            # a NaN actuator command is dropped whole (the board keeps the last good target and
+            # its watchdog stops the rotors if no good one follows)
+            self._rejected_inputs += 1
+            self.get_logger().error(f"ActuatorCommand {msg.sequence} has non-finite values "
+                                    f"{list(rotor)} {list(vane)}: dropped",
+                                    throttle_duration_sec=2.0)
+            return
         usec = stamp_to_usec(msg.header.stamp.sec, msg.header.stamp.nanosec) or int(time.time() * 1e6)
         with self._lock:
             if not (msg.armed and self._rotors_enabled):
                 self.link.send_zero_rotors(usec, now)
                 return
-            self.link.send_actuators(msg.rotor_speed, msg.vane_angle, usec, now)
+            self.link.send_actuators(rotor, vane, usec, now)
 
     def _on_magnets(self, msg: MagnetCommand) -> None:
         duty = list(msg.duty)
