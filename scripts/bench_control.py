@@ -14,6 +14,7 @@ Cases:
   small    a 0.05 N m step (25-30 g at the lever)
   onesided 65 g on an otherwise empty vehicle: 0.112 of 0.12 N m authority - the servo slew and
            the 0.008 N m margin bound any controller (shown for the record)
+  noisy    'spread' with 1e-3 rad mocap attitude noise (a realistic Motive figure)
 
 Options: --graph [RATE_HZ ...] runs attitude_controller + actuator_allocator as processes and
 measures state -> actuators/command latency and command gaps; --full also flies the 25/35/45/65 g attach sequence in the 6-DOF core simulator
@@ -48,6 +49,8 @@ CASES = {
     "spread": dict(load_torque_n_m=0.065 * G * LEVER_M, initial_load_torque_n_m=-0.045 * G * LEVER_M),
     "small": dict(load_torque_n_m=0.05),
     "onesided": dict(load_torque_n_m=0.065 * G * LEVER_M),
+    "noisy": dict(load_torque_n_m=0.065 * G * LEVER_M, initial_load_torque_n_m=-0.045 * G * LEVER_M,
+                  measurement_noise_rad=1e-3),
 }
 
 
@@ -64,19 +67,23 @@ def axis_table(vehicle: VehicleParams, cases: list[str]) -> None:
     print(f"roll axis, servo slew {vehicle.vane.servo_rate_max:g} unit/s "
           f"({vehicle.vane.servo_rate_max * vehicle.vane.c_m_delta:.2f} N m/s), lag "
           f"{vehicle.vane.servo_time_constant_s * 1e3:g} ms, inertia {vehicle.body.inertia_kg_m2[0]} kg m^2")
-    print(f"{'case':9} {'controller':10} {'peak deg':>9} {'rec s':>6} {'IAE mrad s':>11} "
+    print(f"{'case':9} {'controller':11} {'peak deg':>9} {'rec s':>6} {'IAE mrad s':>11} "
           f"{'tick p50 us':>12} {'tick p99 us':>12}")
     for case in cases:
         res = {}
-        for kind in ("ladrc", "pid"):
+        for kind in ("ladrc", "ladrc-euler", "pid"):
             gc.collect()
-            r = run_case(vehicle, ControllerConfig(controller_type=kind), case, True)
+            if kind == "ladrc-euler":     # the forward-Euler ESO, same bandwidths, for comparison
+                cfg = ControllerConfig(ladrc=dataclasses.replace(LadrcConfig(), discretization="euler"))
+            else:
+                cfg = ControllerConfig(controller_type=kind)
+            r = run_case(vehicle, cfg, case, True)
             ticks = r.tick_times_s * 1e6
             res[kind] = r
-            print(f"{case:9} {kind:10} {r.peak_deviation_deg:9.2f} {fmt_rec(r.recovery_time_s):>6} "
+            print(f"{case:9} {kind:11} {r.peak_deviation_deg:9.2f} {fmt_rec(r.recovery_time_s):>6} "
                   f"{r.iae_rad_s * 1e3:11.2f} {np.median(ticks):12.1f} {np.percentile(ticks, 99):12.1f}")
         lad, pid = res["ladrc"], res["pid"]
-        print(f"{case:9} {'PID/LADRC':10} {pid.peak_deviation_deg / lad.peak_deviation_deg:9.2f} "
+        print(f"{case:9} {'PID/LADRC':11} {pid.peak_deviation_deg / lad.peak_deviation_deg:9.2f} "
               f"{'':>6} {pid.iae_rad_s / lad.iae_rad_s:11.2f}")
 
 
@@ -261,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.servo_rate:
         vehicle = dataclasses.replace(vehicle, vane=dataclasses.replace(
             vehicle.vane, servo_rate_max=args.servo_rate))
-    axis_table(vehicle, args.case or ["spread", "small", "onesided"])
+    axis_table(vehicle, args.case or ["spread", "small", "noisy", "onesided"])
     allocator_cost(vehicle)
     if args.full:
         full_sim(vehicle, args.mocap_noise)

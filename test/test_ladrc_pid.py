@@ -90,3 +90,15 @@ def test_actuator_lag_model_follows_first_order_with_slew_limit() -> None:
     lag = ActuatorLag(0.02, math.inf)
     lag.advance(0.02, 0.1)
     assert lag.value == pytest.approx(0.1 * (1 - math.exp(-1.0)))
+
+
+def test_ladrc_beats_pid_2x_under_realistic_mocap_noise() -> None:
+    """With 1e-3 rad mocap attitude noise the PID's differentiated rate turns into torque noise
+    that eats the servo slew; the ESO needs no rate measurement. Seeded noise: deterministic."""
+    lad = _run("ladrc", load_torque_n_m=LOAD_65G, initial_load_torque_n_m=BIAS_45G,
+               measurement_noise_rad=1e-3)
+    pid = _run("pid", load_torque_n_m=LOAD_65G, initial_load_torque_n_m=BIAS_45G,
+               measurement_noise_rad=1e-3)
+    assert lad.peak_deviation_deg < 3.8 and lad.recovery_time_s < 0.8   # measured 3.43 / 0.57
+    assert pid.peak_deviation_deg > 2.0 * lad.peak_deviation_deg        # measured 2.13 x
+    assert pid.iae_rad_s > 4.0 * lad.iae_rad_s                          # measured 6.7 x
