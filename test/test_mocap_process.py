@@ -65,7 +65,9 @@ def _child(conn: Any, kwargs: dict, rate_hz: float, up_axis: str,
     valid = True
     streaming = True
     last_valid_fn = 0
-    next_t = time.monotonic()
+    # a steady capture clock, as a camera system has: frame fn is exposed at t0 + fn * period
+    # (a sender that stutters sends late, it does not move the exposure times)
+    t0 = time.monotonic()
     try:
         while True:
             while conn.poll():
@@ -77,7 +79,7 @@ def _child(conn: Any, kwargs: dict, rate_hz: float, up_axis: str,
                     conn.send(("valid", fn, last_valid_fn))
                 elif cmd == "stream":
                     streaming = bool(args[0])
-                    next_t = time.monotonic()
+                    t0 = time.monotonic() - fn * period          # resume without a burst
                     conn.send(("stream", fn, time.monotonic()))
                 elif cmd == "models":
                     srv.set_rigid_bodies(args[0])
@@ -89,11 +91,12 @@ def _child(conn: Any, kwargs: dict, rate_hz: float, up_axis: str,
                         while time.monotonic() < t0 + i / pps:
                             srv.poll(0.0)
                         srv.send_raw(p)
+                    t0 = time.monotonic() - fn * period          # the stream paused meanwhile
                     conn.send(("raw", len(packets)))
                 elif cmd == "status":
                     conn.send(("status", fn, dict(srv.clients), srv.stats.frames_sent))
             now = time.monotonic()
-            if streaming and now >= next_t:
+            if streaming and now >= t0 + (fn + 1) * period:
                 fn += 1
                 if static_quat_xyzw is not None:
                     pos_m, q_m = (0.5, 1.0, -0.25), tuple(static_quat_xyzw)
@@ -101,13 +104,12 @@ def _child(conn: Any, kwargs: dict, rate_hz: float, up_axis: str,
                     roll, pitch, yaw, pos = wobble(fn, rate_hz)
                     pos_m, q_m = ned_to_motive(pos, F.quat_from_euler_zyx(roll, pitch, yaw),
                                                up_axis)
-                srv.send_frame(fn, fn * period, pos_m, q_m, valid)
+                srv.send_frame(fn, fn * period, pos_m, q_m, valid,
+                               mid_exposure_ticks=srv.ticks_at(t0 + fn * period))
                 if valid:
                     last_valid_fn = fn
-                next_t += period
-                if next_t < now - 0.1:          # fell far behind: do not burst
-                    next_t = now + period
-            srv.poll(max(0.0, min(next_t - time.monotonic(), 0.01)) if streaming else 0.005)
+            wait = t0 + (fn + 1) * period - time.monotonic()
+            srv.poll(max(0.0, min(wait, 0.01)) if streaming else 0.005)
     finally:
         srv.close()
 

@@ -314,8 +314,10 @@ class MocapIngest(Node):
         }
         level = _OK
         message = "tracking"
+        dropped = (c.repeats + c.out_of_order + c.jumps + c.implausible_stamps + c.non_finite)
         if self.client is not None:
             cs = self.client.stats
+            dropped += cs.decode_errors + cs.kernel_drops
             values.update({
                 "connected": self.client.connected,
                 "server": (f"{self.client.server_info.app_name} {self.client.server_info.app_version}"
@@ -342,6 +344,7 @@ class MocapIngest(Node):
                     f"rigid body {self.p.natnet.rigid_body_name!r} not in Motive's models")
         else:
             values["unstamped"] = self.unstamped
+        values["dropped_total"] = dropped
         if level == _OK and self.pipeline.stale:
             level, message = _STALE, "no fresh valid pose"
         status = diagnostic_status(self, level, message, values)
