@@ -11,8 +11,8 @@ Thin wiring around :class:`ductopus_ros.core.controller.AttitudeController`:
   wrench, fed to the ESO) are stored and used by the next step;
 * out: ``control/wrench`` (WrenchStamped, body FRD: force = (0, 0, -thrust_n), torque in N m;
   header.stamp = the stamp of the state sample the command derives from, for latency tracing;
-  frame_id ``frd``), ``control/eso`` (EsoState incl. the mode) published *before* the wrench of the
-  same step, and /diagnostics;
+  frame_id ``frd``), ``control/eso`` (EsoState incl. the mode; on a mode change published *before*
+  the wrench of the same step, otherwise right after it), and /diagnostics;
 * services ``control/arm`` (SetBool: true arms - refused with a reason unless the state is fresh,
   valid and level; false disarms and clears FAILSAFE / EMERGENCY latches) and
   ``control/emergency_stop`` (Trigger: the zero wrench and EMERGENCY mode are published inside
@@ -281,11 +281,15 @@ class AttitudeControllerNode(Node):
 
     # --- outputs ----------------------------------------------------------------------------
     def _publish(self, out: ControlOutput) -> None:
-        """Publish control/eso then control/wrench for one step (caller holds the lock)."""
+        """Publish control/wrench and control/eso for one step (caller holds the lock).
+
+        On a mode change the ESO (carrying the mode the allocator gates the rotors on) goes first;
+        otherwise the wrench goes first, so the pose-to-command path does not wait for the ESO
+        message to be built."""
         self._published += 1
-        if out.mode != self._last_mode:
+        changed = out.mode != self._last_mode
+        if changed:
             self._log_mode(out.mode)
-        if out.mode != self._last_mode or self._published % self.sched.eso_every == 0:
             self.pub_eso.publish(self._eso_msg(out))
         self._last_mode = out.mode
         w = WrenchStamped()
@@ -298,6 +302,8 @@ class AttitudeControllerNode(Node):
         tau = out.torque_frd
         w.wrench.torque.x, w.wrench.torque.y, w.wrench.torque.z = float(tau[0]), float(tau[1]), float(tau[2])
         self.pub_wrench.publish(w)
+        if not changed and self._published % self.sched.eso_every == 0:
+            self.pub_eso.publish(self._eso_msg(out))
 
     def _eso_msg(self, out: ControlOutput) -> EsoState:
         e = out.eso
