@@ -251,3 +251,23 @@ def test_parameter_file_equals_the_defaults() -> None:
     sched = {k[len("scheduling."):]: v for k, v in flat.items() if k.startswith("scheduling.")}
     assert from_flat(ControllerConfig, core) == ControllerConfig()
     assert from_flat(SchedulingConfig, sched) == SchedulingConfig()
+
+
+def test_position_hold_tilts_towards_the_target_for_any_yaw() -> None:
+    from ductopus_ros.core.outer_loop import PositionHold, PositionHoldConfig
+    ph = PositionHold(PositionHoldConfig(ki_1_s3=0.0), 9.81)
+    roll, pitch = ph.update(0.01, (0, 0, -1), (0, 0, 0), (0.1, 0, -1), yaw_rad=0.0)   # target north
+    assert pitch < 0.0 and abs(roll) < 1e-12            # nose down to accelerate forward
+    roll, pitch = ph.update(0.01, (0, 0, -1), (0, 0, 0), (0, 0.1, -1), yaw_rad=0.0)   # target east
+    assert roll > 0.0 and abs(pitch) < 1e-12            # right wing down to accelerate right
+    roll, pitch = ph.update(0.01, (0, 0, -1), (0, 0, 0), (0, 0.1, -1), yaw_rad=math.pi / 2)
+    assert pitch < 0.0 and abs(roll) < 1e-9             # facing east: east is forward
+    roll, pitch = ph.update(0.01, (0, 0, -1), (0, 0, 0), (50.0, 0, -1), yaw_rad=0.0)
+    assert pitch == pytest.approx(-0.2)                 # tilt-limited
+
+
+def test_position_hold_setpoint_drives_the_attitude_references() -> None:
+    c, t = armed_controller()
+    sp = Setpoint(thrust_n=V.hover_thrust_n, position_hold=True, position_ned=(0.5, 0.0, -1.0))
+    out = c.step(t, sample(t), sp)
+    assert out.eso.reference[1] < 0.0 and out.eso.reference[0] == pytest.approx(0.0, abs=1e-12)
