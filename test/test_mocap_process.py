@@ -322,6 +322,22 @@ def test_models_changed_remaps_the_rigid_body_name_to_its_new_id(peer, procs, st
     m = states.wait_for(lambda m: m.frame_number > fn_now + 5 and m.tracking_valid and not m.stale,
                         5, "fresh states after the model change")
     assert euler_err(m, m.frame_number) < ANGLE_TOL_RAD
+    # run-time parameters: health/filter values are taken, bad ones and socket ones refused
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    def set_param(name: str, value: ParameterValue):
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=value)])
+        return peer.call(SetParameters, "/mocap_ingest/set_parameters", req).results[0]
+    ok = set_param("health.stale_frames", ParameterValue(type=ParameterType.PARAMETER_INTEGER,
+                                                         integer_value=5))
+    assert ok.successful
+    bad = set_param("health.stale_frames", ParameterValue(type=ParameterType.PARAMETER_INTEGER,
+                                                          integer_value=0))
+    assert not bad.successful and "health.stale_frames" in bad.reason
+    port = set_param("natnet.command_port", ParameterValue(type=ParameterType.PARAMETER_INTEGER,
+                                                           integer_value=1510))
+    assert not port.successful and "restart" in port.reason
     procs[-1].stop_clean()
 
 

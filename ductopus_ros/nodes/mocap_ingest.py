@@ -106,7 +106,7 @@ class MocapIngest(Node):
         self.create_timer(p.diagnostics_period_s, self._publish_diagnostics)
         self._thread.start()
         self.get_logger().info(
-            f"mocap_ingest: {p.source} ({where}), Motive {p.up_axis}-up, stale after "
+            f"mocap_ingest: {p.source} ({where}), Motive {p.up_axis}, stale after "
             f"{p.health.stale_frames} frames, rate cut-off {p.filter.rate_cutoff_hz} Hz")
 
     # --- parameters ------------------------------------------------------------------------
