@@ -194,6 +194,9 @@ def analyse(ends: Ends, cmd: dict[int, float], states: list[tuple[float, float]]
 
 def run_case(out: Path, control_rate_hz: float, mocap_rate_hz: float, seconds: float,
              composed: bool) -> dict:
+    import shutil
+
+    shutil.rmtree(out, ignore_errors=True)     # the recorder refuses an existing bag folder
     out.mkdir(parents=True, exist_ok=True)
     opts = GraphOptions(out_dir=out, record=False, nodes=() if composed else CHAIN,
                         control_rate_hz=control_rate_hz, mocap_rate_hz=mocap_rate_hz)
@@ -232,6 +235,8 @@ def run_case(out: Path, control_rate_hz: float, mocap_rate_hz: float, seconds: f
         graph.stop()
         ends.stop()
     cmd_map, states = read_bag(out / "bag")
+    if not cmd_map:
+        raise RuntimeError(f"the bag in {out / 'bag'} has no {N.ACTUATORS}; see {graph.logs}")
     ends.arrivals = [a for a in ends.arrivals if a[0] <= t_to]
     ends.sent = [s for s in ends.sent if s[0] <= t_to]
     res = analyse(ends, cmd_map, states, control_rate_hz, t_from)
@@ -246,14 +251,17 @@ def main() -> int:
     ap.add_argument("--json", help="write all results here")
     ap.add_argument("--no-composed", action="store_true", help="skip the one-process variant")
     ap.add_argument("--out", default=str(ROOT / "output" / "bench_pipeline"))
+    ap.add_argument("--cases", nargs="+", default=["200x120", "200x240", "500x120", "500x240"],
+                    help="CONTROL_HZxMOCAP_HZ pairs")
+    ap.add_argument("--only-composed", action="store_true", help="skip the separate processes")
     opts = ap.parse_args()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     try:   # this process is Motive and the board: hardware, above the software under test
         os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(30))
     except (OSError, AttributeError):
         pass
-    cases = [(200.0, 120.0), (200.0, 240.0), (500.0, 120.0), (500.0, 240.0)]
-    variants = [False] + ([] if opts.no_composed else [True])
+    cases = [tuple(float(v) for v in c.split("x")) for c in opts.cases]
+    variants = ([] if opts.only_composed else [False]) + ([] if opts.no_composed else [True])
     results = []
     load0 = os.getloadavg()[0]
     for composed in variants:

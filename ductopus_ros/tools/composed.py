@@ -4,7 +4,7 @@
         mavlink_bridge -- --ros-args --params-file ...
 
 The same node classes as the separate executables (``ductopus_ros.nodes.*``), constructed in one
-process and spun by one multi-threaded executor, as ``rclcpp_components`` containers do for C++
+process and spun by one single-threaded executor, as ``rclcpp_components`` containers do for C++
 nodes: messages between them still go through the middleware, but no process boundary, no extra
 Python interpreters, one GIL. Used by ``scripts/bench_pipeline.py`` to compare with the
 separate-process graph. ``--ros-args`` apply to every node (use node-specific parameter files).
@@ -27,7 +27,9 @@ NODE_CLASSES = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
+
+    from ..nodes.attitude_controller import RobustExecutor
 
     args = list(sys.argv if argv is None else argv)
     split = args.index("--") if "--" in args else len(args)
@@ -40,7 +42,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     rclpy.init(args=[args[0], *args[split + 1:]])
     signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     nodes = []
-    executor = MultiThreadedExecutor(num_threads=len(wanted) + 1)
+    # One single-threaded executor for all of them: the controller keeps its own control thread
+    # and mocap_ingest its socket thread; more executor threads only fight over the one GIL.
+    executor = RobustExecutor()
     try:
         for name in wanted:
             module, cls = NODE_CLASSES[name]
