@@ -291,7 +291,7 @@ def test_replay_reproduces_rates_and_clock_drives_node_on_sim_time(peer, procs, 
     assert player.proc.returncode == 0, player.log()
     setpoint.wait_count(200, 5)
     assert len(setpoint) == 200 and len(slots) == 0         # --topics left slots/state out
-    assert len(state) >= 0.98 * 800                         # best effort, as recorded
+    state.wait_count(784, 10)                               # best effort (as recorded): >= 98 %
     assert _rate(state.times) == pytest.approx(200.0, rel=0.02)
     assert _rate(setpoint.times) == pytest.approx(50.0, rel=0.02)
     assert [m.roll for m in setpoint.messages[:3]] == pytest.approx([0.0, 0.04, 0.08])
@@ -327,6 +327,8 @@ def test_play_rate_offset_pause_and_toggle(peer, procs, tmp_path: Path) -> None:
     wait_until(lambda: not player.running(), 20, what="player to finish")
     assert player.proc.returncode == 0, player.log()
     # offset 1.0 s skips setpoints k = 0..196 (every 4th of 200 Hz): 100 of 150 remain
+    # (acknowledged by DDS before the player left; this busy process may still be delivering)
+    setpoint.wait_count(100, 10)
     assert len(setpoint) == 100
     assert setpoint.messages[0].roll == pytest.approx(2.0)
     before = [t for t in setpoint.times if t < t_paused]

@@ -186,8 +186,10 @@ class BagPlayer(Node):
                 with self._cv:
                     self._anchor_wall = time.monotonic()
                     self._anchor_bag = self.play_from_ns
-            for pub in self.publishers_by_topic.values():
-                pub.wait_for_all_acked(Duration(seconds=2.0))
+            unacked = [t for t, pub in self.publishers_by_topic.items()
+                       if not pub.wait_for_all_acked(Duration(seconds=5.0))]
+            if unacked:
+                self.get_logger().warning(f"not acknowledged by every subscriber: {unacked}")
             self.get_logger().info(f"played {self.published} messages")
         except Exception as exc:  # a broken bag ends playback with a message, not a traceback
             self.get_logger().error(f"playback stopped: {exc}")
