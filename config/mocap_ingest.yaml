@@ -20,6 +20,7 @@
       connect_retry_s: 0.5       # s, CONNECT repeated until Motive answers
       echo_period_s: 1.0         # s, echo requests for the Motive-clock -> our-clock mapping (0 = off)
       socket_buffer_bytes: 2097152  # receive buffer (bytes)
+      rt_priority: 0             # SCHED_FIFO priority of the receive thread (1-99, needs CAP_SYS_NICE); 0 = normal
     topic:
       input_topic: ""            # PoseStamped (ENU world, FLU body, REP 103); "" = mocap/pose
     health:

@@ -78,7 +78,7 @@ def _pct(values: list[float], p: float) -> float:
     return v[lo] + (v[hi] - v[lo]) * (k - lo)
 
 
-def run_rate(peer, rate_hz: float, seconds: float) -> dict:
+def run_rate(peer, rate_hz: float, seconds: float, rt_priority: int = 0) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
 
     from ductopus_interfaces.msg import AttitudeState
@@ -100,7 +100,8 @@ def run_rate(peer, rate_hz: float, seconds: float) -> dict:
     dsub = peer.node.create_subscription(DiagnosticArray, names.DIAGNOSTICS, diags.append, 10)
     node = NodeProcess("mocap_ingest", params={
         "natnet.command_port": port, "health.nominal_rate_hz": float(rate_hz),
-        "diagnostics_period_s": 0.5, "latency_window": int(rate_hz * seconds * 1.2)}).start()
+        "diagnostics_period_s": 0.5, "latency_window": int(rate_hz * seconds * 1.2),
+        "natnet.rt_priority": rt_priority}).start()
     try:
         node.wait_discoverable(peer, 30.0)
         wait_until(lambda: sub.get_publisher_count() > 0, 10.0, what="the state publisher")
@@ -147,6 +148,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="stream duration per rate")
     ap.add_argument("--rates", type=float, nargs="+", default=[240.0, 360.0])
     ap.add_argument("--json", type=Path, help="also write the figures to this JSON file")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="natnet.rt_priority of the node (SCHED_FIFO receive thread; 0 = off)")
     args = ap.parse_args()
     if "ROS_DOMAIN_ID" not in os.environ:
         print("set ROS_DOMAIN_ID (a domain of your own) first", file=sys.stderr)
@@ -157,11 +160,12 @@ def main() -> int:
     results = []
     try:
         for rate in args.rates:
-            results.append(run_rate(peer, rate, args.seconds))
+            results.append(run_rate(peer, rate, args.seconds, args.rt_priority))
     finally:
         peer.close()
     print(f"\nmocap_ingest benchmark (NatNet 4.1 unicast on loopback, {args.seconds:.0f} s per rate,"
-          f" load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+          f" load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores, receive thread "
+          f"{'SCHED_FIFO ' + str(args.rt_priority) if args.rt_priority else 'normal scheduling'})")
     print(f"{'rate':>6} {'sent':>6} {'pub':>6} {'ingest p50':>10} {'p99':>7} {'max':>7} "
           f"{'e2e p50':>8} {'p99':>7} {'CPU':>6}")
     for r in results:

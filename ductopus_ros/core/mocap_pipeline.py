@@ -81,6 +81,8 @@ class NatNetParams:
     echo_period_s: float = spec(1.0, "s", "echo (clock mapping) period; 0 = off", lo=0.0, hi=60.0)
     socket_buffer_bytes: int = spec(2097152, "bytes", "receive buffer of the sockets", lo=65536,
                                     hi=67108864)
+    rt_priority: int = spec(0, "", "SCHED_FIFO priority of the receive thread (1-99, needs "
+                            "CAP_SYS_NICE); 0 = normal scheduling", lo=0, hi=99)
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ rate, drops and latency percentiles. A bad packet is counted, never fatal.
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 
@@ -187,6 +188,16 @@ class MocapIngest(Node):
 
     # --- NatNet ----------------------------------------------------------------------------
     def _natnet_loop(self) -> None:
+        prio = self.p.natnet.rt_priority
+        if prio > 0:
+            try:
+                os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO,
+                                      os.sched_param(prio))
+                self.get_logger().info(f"NatNet receive thread at SCHED_FIFO priority {prio}")
+            except (OSError, AttributeError) as exc:
+                self.get_logger().warning(
+                    f"natnet.rt_priority = {prio}: cannot set SCHED_FIFO ({exc}); running with "
+                    "normal scheduling (grant CAP_SYS_NICE or set rtprio in limits.conf)")
         while not self._stop.is_set():
             try:
                 self._natnet_step()
