@@ -255,6 +255,7 @@ def test_emergency_mode_sends_zero_rotors_and_force_disarm_at_once(peer, procs, 
         inp = pump.get()
         np.testing.assert_array_equal(inp.rotor_speed_rad_s, [0.0, 0.0])
         assert not inp.watchdog_tripped  # stopped by the bridge, not by the watchdog
+        assert pump.board.disarm_forced   # COMPONENT_ARM_DISARM(0, 21196): forced, also in flight
         # the actuator stream continues (armed=False from the allocator): rotors stay at zero
         frames = inp.actuator_frames
         wait_until(lambda: pump.get().actuator_frames > frames + 20, 3.0, what="frames continue")

@@ -111,6 +111,8 @@ class BoardStandin:
         self.magnet_commands = 0
         self.watchdog_trips = 0
         self.tripped_at_s: float | None = None  # poll time at which the watchdog last tripped
+        self.last_arm_command: tuple[float, float] | None = None  # (param1, param2) of the last
+        self.disarm_forced = False                                # COMPONENT_ARM_DISARM
         self.last_gcs_heartbeat: float | None = None
         self._last_seq: dict[tuple[int, int], int] = {}
         self._next: dict[str, float] = {}
@@ -200,6 +202,8 @@ class BoardStandin:
         cmd = m.command
         result = mav.MAV_RESULT_UNSUPPORTED
         if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            self.last_arm_command = (m.param1, m.param2)
+            self.disarm_forced = m.param1 == 0.0 and m.param2 == FORCE_DISARM_MAGIC
             if m.param1 == 1.0:
                 self._armed = True
                 self._armed_at = now
