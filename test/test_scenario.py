@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from ductopus_ros.core import metrics as M
 from ductopus_ros.core import scenario as S
@@ -255,3 +256,29 @@ def test_results_check_table_and_json(tmp_path):
     assert data["passed"] is False and data["attaches"][0]["slots"] == [7]
     md = res.table(markdown=True)
     assert md.splitlines()[1].startswith("|---")
+
+
+# --- the demo's process wiring (no processes started) -----------------------------------------
+
+def test_demo_graph_overrides_win_over_node_specific_files(tmp_path):
+    """rcl applies `/**/<node>` entries over `/**` and -p, so overrides go in such a file, last."""
+    from ductopus_ros.tools.demo_graph import Graph, GraphOptions, overload_params
+
+    g = Graph(GraphOptions(out_dir=tmp_path, extra_params={"mocap_ingest": {"health.stale_frames": 7}}))
+    cmd = g.command("mocap_ingest")
+    files = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--params-file"]
+    assert files[0].endswith("config/mocap_ingest.yaml") and not any("ductopus.yaml" in f for f in files)
+    override = yaml.safe_load(Path(files[-1]).read_text())
+    params = override["/**/mocap_ingest"]["ros__parameters"]
+    assert params["natnet"]["command_port"] == g.ports["natnet_command"]
+    assert params["health"]["stale_frames"] == 7 and params["source"] == "natnet"
+    sim = g.command("sim")
+    assert any(f.endswith("config/ductopus.yaml") for f in sim)          # vehicle file to the sim
+    assert "mocap/pose:=sim/mocap/pose" in sim                            # one mocap/pose only
+    sim_params = yaml.safe_load(Path([sim[i + 1] for i, a in enumerate(sim)
+                                      if a == "--params-file"][-1]).read_text())
+    board = sim_params["/**/sim"]["ros__parameters"]["board"]
+    assert board == {"mode": "mavlink", "connection": f"udpin:127.0.0.1:{g.ports['mavlink']}"}
+    assert len(set(g.ports.values())) == 3
+    assert overload_params(1.0) == {}
+    assert overload_params(5.0)["attitude_controller"]["failsafe.stale_frames"] == 12
