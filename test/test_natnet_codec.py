@@ -437,3 +437,21 @@ def test_client_counts_datagrams_the_kernel_dropped():
             assert got < 3000 and cl.stats.kernel_drops == 3000 - got
         finally:
             cl.close()
+
+
+def test_4_0_frame_with_or_without_precision_timestamp_decodes():
+    f = N.FrameOfData(5, rigid_bodies=(N.RigidBody(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0)),),
+                      timestamp_s=1.5, mid_exposure_ticks=10, data_received_ticks=20,
+                      transmit_ticks=30, precision_timestamp_s=7, precision_timestamp_frac=9)
+    plain = N.encode(f, N.NATNET_4_0)                  # as the protocol description has it
+    got = N.decode(plain, N.NATNET_4_0)
+    assert got.rigid_bodies == f.rigid_bodies and got.precision_timestamp_s == 0
+    # the same frame with the precision timestamp after the ticks, as some 4.0 servers send
+    body = plain[4:]
+    cut = len(body) - 6                                # params (2) + end tag (4)
+    with_prec = body[:cut] + struct.pack("<II", 7, 9) + body[cut:]
+    got = N.decode(struct.pack("<HH", 7, len(with_prec)) + with_prec, N.NATNET_4_0)
+    assert (got.precision_timestamp_s, got.precision_timestamp_frac) == (7, 9)
+    assert got.rigid_bodies == f.rigid_bodies and got.transmit_ticks == 30
+    with pytest.raises(N.InconsistentPacket):          # 3.x never has it
+        N.decode(struct.pack("<HH", 7, len(with_prec)) + with_prec, N.NATNET_3_1)

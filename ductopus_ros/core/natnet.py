@@ -16,7 +16,8 @@ Versions handled: NatNet 3.0, 3.1, 4.0 and 4.1+ (4.1 and every later 4.x).
   sub-timecode, timestamp (f64 s), camera mid-exposure / data-received / transmit ticks of the
   server's high-resolution clock (u64), frame params (i16: bit 0 recording, bit 1 tracked models
   changed) and a 4-byte end-of-data tag.
-* 4.0: the rigid-body *description* adds marker names; the frame is as in 3.x.
+* 4.0: the rigid-body *description* adds marker names; the frame is as in 3.x (a 4.0 frame
+  that carries the 4.1 precision timestamp is accepted too: the length tells them apart).
 * 4.1+: every frame section (marker sets ... devices) carries an i32 byte count after its element
   count, an "assets" section follows the skeletons, the suffix adds a precision timestamp
   (u32 seconds, u32 fraction), and every model description carries an i32 byte count after its
@@ -684,7 +685,10 @@ def decode_frame(payload_reader: _Reader, v: Version, full: bool) -> FrameOfData
 
     timecode, timecode_sub, timestamp, t_mid, t_rx, t_tx = r.unpack(_TIME3, "frame suffix")
     prec_s = prec_frac = 0
-    if v.precision_timestamp:
+    # 4.1+ carries the precision timestamp. For 4.0 the descriptions differ (NatNet's own
+    # depacketisation sample reads it for every 4.x): accept both, told apart by the bytes
+    # left, which is unambiguous at this point (params 2 [+ end tag 4] vs 8 + 2 [+ 4]).
+    if v.precision_timestamp or (v.major == 4 and r.remaining() in (10, 14)):
         prec_s, prec_frac = r.unpack(_PREC, "precision timestamp")
     (params,) = r.unpack(_I16, "frame params")
     left = r.remaining()
