@@ -138,10 +138,11 @@ def test_arm_and_kill_switches_reach_the_real_attitude_controller(peer, procs):
     """teleop + the installed attitude_controller: the switches arm, disarm and e-stop it, and
     the sticks' thrust reaches its wrench output."""
     wrench = peer.collect(WrenchStamped, names.WRENCH, names.QOS_STREAM)
+    lost = peer.collect(Bool, names.PILOT_LOST, names.QOS_LATCHED)
     state = StateStream(peer)
     # a generous stale limit: the test's Python state stream may jitter on a busy machine
     ctrl = NodeProcess("attitude_controller", params_files=[CONFIG / "attitude_controller.yaml"],
-                       params={"failsafe.stale_frames": 120})
+                       params={"failsafe.stale_frames": 120, "failsafe.pilot_lost_s": 1.0})
     procs.append(ctrl.start())
     ctrl.wait_discoverable(peer)
     node = start_teleop(peer, procs)
@@ -177,6 +178,18 @@ def test_arm_and_kill_switches_reach_the_real_attitude_controller(peer, procs):
     joy.set(axes=[0.0, 0.0, 0.0, 0.0])
     wrench.clear()
     wrench.wait_for(lambda m: -m.wrench.force.z > 15.0, 10.0, "flying again")
+    # lost pilot: the Joy stream stops -> teleop raises the flag -> the controller's failsafe
+    joy.stop()
+    ctrl.wait_log("pilot lost (teleop)", 10.0)
+    ctrl.wait_log("mode ARMED -> FAILSAFE: pilot lost for 1 s", 10.0)
+    # the pilot is back; re-arm from the failsafe with the throttle low, then the kill switch
+    lost.wait_for(lambda m: m.data is True, 10.0, "pilot_lost true")
+    lost.clear()
+    joy = JoyStream(peer)
+    lost.wait_for(lambda m: m.data is False, 10.0, "pilot back (baseline sample taken)")
+    joy.set(axes=[0.0, -1.0, 0.0, 0.0], pressed={ARM})
+    wait_until(lambda: ctrl.log().count("arm request True: accepted") == 3, 10.0,
+               what="re-arm after the lost-pilot failsafe")
     # kill switch: emergency stop latched, demand to zero
     joy.set(axes=[0.0, 0.0, 0.0, 0.0], pressed={KILL})
     ctrl.wait_log("EMERGENCY STOP", 10.0)
