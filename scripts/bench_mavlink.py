@@ -19,7 +19,6 @@ import json
 import os
 import select
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -34,47 +33,72 @@ import numpy as np  # noqa: E402
 from harness import CONFIG, NodeProcess, RosPeer, wait_until  # noqa: E402
 
 
-class BoardThread:
-    """The stand-in, polled as soon as its socket is readable; records apply latencies."""
+def board_process(pipe) -> None:
+    """The stand-in in its own process (own GIL), polled as soon as its socket is readable.
 
+    Keeps (stamp, latency) of every applied actuator frame; answers ("window", t0, t1) on the pipe
+    with the latencies of frames stamped in [t0, t1], and "armed" with the armed flag."""
+    from ductopus_ros.core.board_standin import BoardStandin
+
+    samples: list[tuple[float, float]] = []
+
+    def on_actuator(time_usec: int, rotor, vane) -> None:
+        if time_usec > 0:
+            stamp = time_usec * 1e-6
+            samples.append((stamp, time.time() - stamp))
+
+    board = BoardStandin("udpin:127.0.0.1:0", watchdog_timeout_s=1.0, on_actuator=on_actuator)
+    pipe.send(board.local_port)
+    sock = board.conn.port
+    next_tm = 0.0
+    while True:
+        select.select([sock, pipe], [], [], 0.005)
+        now = time.monotonic()
+        inp = board.poll(now)
+        if now >= next_tm:
+            next_tm = now + 0.01
+            board.send_telemetry(now, roll=0, pitch=0, yaw=0, rates_frd=(0, 0, 0),
+                                 battery_voltage=15.0, battery_current=5.0,
+                                 magnet_duty=inp.magnet_duty, armed=inp.armed)
+        while pipe.poll():
+            req = pipe.recv()
+            if req == "stop":
+                board.close()
+                return
+            if req == "armed":
+                pipe.send(inp.armed)
+            elif req[0] == "window":
+                _, t0, t1 = req
+                pipe.send([lat for st, lat in samples if t0 <= st <= t1])
+                samples.clear()
+
+
+class BoardClient:
     def __init__(self) -> None:
-        from ductopus_ros.core.board_standin import BoardStandin
+        import multiprocessing as mp
 
-        self.latencies: list[float] = []
-        self.applied_at: list[float] = []
-        self.record = False
-        self.board = BoardStandin("udpin:127.0.0.1:0", watchdog_timeout_s=1.0,
-                                  on_actuator=self._on_actuator)
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
+        ctx = mp.get_context("spawn")
+        self.pipe, child = ctx.Pipe()
+        self.proc = ctx.Process(target=board_process, args=(child,), daemon=True)
+        self.proc.start()
+        self.port = self.pipe.recv()
 
-    def _on_actuator(self, time_usec: int, rotor, vane) -> None:
-        if self.record and time_usec > 0:
-            now = time.time()
-            self.latencies.append(now - time_usec * 1e-6)
-            self.applied_at.append(now)
+    def armed(self) -> bool:
+        self.pipe.send("armed")
+        return self.pipe.recv()
 
-    def _run(self) -> None:
-        sock = self.board.conn.port
-        next_tm = 0.0
-        while not self._stop.is_set():
-            select.select([sock], [], [], 0.005)
-            now = time.monotonic()
-            inp = self.board.poll(now)
-            if now >= next_tm:
-                next_tm = now + 0.01
-                self.board.send_telemetry(now, roll=0, pitch=0, yaw=0, rates_frd=(0, 0, 0),
-                                          battery_voltage=15.0, battery_current=5.0,
-                                          magnet_duty=inp.magnet_duty, armed=inp.armed)
-
-    def reset(self) -> None:
-        self.latencies, self.applied_at = [], []
+    def window(self, t0: float, t1: float) -> list[float]:
+        self.pipe.send(("window", t0, t1))
+        return self.pipe.recv()
 
     def close(self) -> None:
-        self._stop.set()
-        self.thread.join(2.0)
-        self.board.close()
+        try:
+            self.pipe.send("stop")
+        except OSError:
+            pass
+        self.proc.join(3.0)
+        if self.proc.is_alive():
+            self.proc.kill()
 
 
 def publish_at(peer, pub, rate_hz: float, seconds: float) -> int:
@@ -115,10 +139,10 @@ def main() -> int:
 
     from ductopus_ros import names
 
-    board = BoardThread()
+    board = BoardClient()  # before rclpy starts in this process
     peer = RosPeer("bench_mavlink")
     bridge = NodeProcess("mavlink_bridge", params={
-        "link.connection": f"udpout:127.0.0.1:{board.board.local_port}"},
+        "link.connection": f"udpout:127.0.0.1:{board.port}"},
         params_files=[CONFIG / "mavlink_bridge.yaml"])
     results: dict = {}
     try:
@@ -134,25 +158,25 @@ def main() -> int:
             time.sleep(0.02)
         eso = EsoState(mode=EsoState.MODE_ARMED)
         try:
-            wait_until(lambda: (eso_pub.publish(eso), board.board.inputs().armed)[1], 20.0, 0.05,
+            wait_until(lambda: (eso_pub.publish(eso), board.armed())[1], 20.0, 0.05,
                        "board armed through the bridge")
         except TimeoutError:
             print(bridge.log()[-3000:])
             raise
         wait_until(lambda: pub.get_subscription_count() > 0, 10.0, what="bridge subscribed")
         publish_at(peer, pub, 200.0, 1.0)  # warm-up
+        board.window(0.0, time.time())
         load = os.getloadavg()
         results["loadavg"] = load
         print(f"mavlink_bridge latency: actuators/command publish -> frame applied in the board "
               f"stand-in (UDP loopback, {args.seconds:g} s per rate; load average "
               f"{load[0]:.1f} on {os.cpu_count()} cores)")
         for rate in (200.0, 500.0):
-            board.reset()
-            board.record = True
+            t0 = time.time()
             n = publish_at(peer, pub, rate, args.seconds)
-            time.sleep(0.1)  # let the last frames land
-            board.record = False
-            lat = np.array(board.latencies) * 1e3
+            t1 = time.time()
+            time.sleep(0.2)  # let the last frames land
+            lat = np.array(board.window(t0, t1)) * 1e3
             got = len(lat)
             p50, p99, pmax = (np.percentile(lat, 50), np.percentile(lat, 99), lat.max()) if got else (
                 float("nan"),) * 3
@@ -163,15 +187,13 @@ def main() -> int:
         # sustained rate: offered 1000 / 2000 / 4000 Hz, what reaches the board per second
         best = 0.0
         for rate in (1000.0, 2000.0, 4000.0):
-            board.reset()
-            board.record = True
-            t0 = time.monotonic()
+            t0 = time.time()
             n = publish_at(peer, pub, rate, args.seconds)
-            dt = time.monotonic() - t0
-            time.sleep(0.1)
-            board.record = False
-            got = len(board.latencies)
-            lat = np.array(board.latencies) * 1e3
+            t1 = time.time()
+            dt = t1 - t0
+            time.sleep(0.2)
+            lat = np.array(board.window(t0, t1)) * 1e3
+            got = len(lat)
             p50 = float(np.percentile(lat, 50)) if got else float("nan")
             results[f"offered_{int(rate)}Hz"] = dict(published_per_s=n / dt, applied_per_s=got / dt,
                                                      ratio=got / max(n, 1), p50_ms=p50)
