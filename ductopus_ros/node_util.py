@@ -6,6 +6,7 @@ reject bad run-time changes with the same message.
 """
 from __future__ import annotations
 
+import array
 import signal
 import sys
 from typing import Any, Callable, Mapping, TypeVar
@@ -39,7 +40,10 @@ def declare_dataclass(node: Node, cls: type[T], prefix: str = "") -> T:
 def read_dataclass(node: Node, cls: type[T], prefix: str = "",
                    overrides: Mapping[str, Any] | None = None) -> T:
     """The current parameter values (plus ``overrides``) as a validated dataclass."""
-    flat = {k: node.get_parameter(k).value for k in P.to_flat(cls(), prefix)}
+    flat = {}
+    for k in P.to_flat(cls(), prefix):
+        value = node.get_parameter(k).value
+        flat[k] = list(value) if isinstance(value, array.array) else value
     flat.update(overrides or {})
     stripped = {k[len(prefix):]: v for k, v in flat.items()}
     return P.from_flat(cls, stripped)
@@ -56,7 +60,9 @@ def on_dataclass_change(node: Node, cls: type[T], prefix: str,
     keys = set(P.to_flat(cls(), prefix))
 
     def callback(changes: list) -> SetParametersResult:
-        mine = {p.name: p.value for p in changes if p.name in keys}
+        # rclpy hands array parameters over as array.array; the validators take lists
+        mine = {p.name: list(p.value) if isinstance(p.value, array.array) else p.value
+                for p in changes if p.name in keys}
         if not mine:
             return SetParametersResult(successful=True)
         try:

@@ -83,7 +83,8 @@ def _check_value(key: str, value: Any, typ: Any, meta: Mapping[str, Any]) -> Any
         return _check_number(key, value, meta, want_int=False)
     if text.startswith("tuple"):
         if not isinstance(value, (list, tuple)):
-            raise ParameterError(f"{key} = {value!r}: expected a list of {meta.get('length')} numbers")
+            n = meta.get("length")
+            raise ParameterError(f"{key} = {value!r}: expected a list of {str(n) + ' ' if n else ''}numbers")
         if meta.get("length") is not None and len(value) != meta["length"]:
             raise ParameterError(
                 f"{key} = {value!r}: expected a list of {meta['length']} numbers, got {len(value)}")
