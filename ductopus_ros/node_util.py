@@ -115,16 +115,17 @@ def run_nodes(node_factories: list[Callable[[], Node]],
     return code
 
 
-def diagnostic_status(node: Node, level: int, message: str, values: Mapping[str, Any],
+def diagnostic_status(node: Node, level: int | bytes, message: str, values: Mapping[str, Any],
                       name: str | None = None) -> Any:
     """A diagnostic_msgs/DiagnosticStatus named ``<node fqn>`` (or ``name``) with key/values.
 
-    level: DiagnosticStatus.OK (0), WARN (1), ERROR (2), STALE (3).
+    level: 0..3 (OK, WARN, ERROR, STALE) or the message's own constants, which are bytes
+    (``DiagnosticStatus.WARN == b'\\x01'``).
     """
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
     return DiagnosticStatus(
-        level=bytes([level]), name=name or node.get_fully_qualified_name(), message=message,
+        level=level if isinstance(level, bytes) else bytes([level]), name=name or node.get_fully_qualified_name(), message=message,
         hardware_id="ductopus",
         values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()])
 
