@@ -186,7 +186,11 @@ def test_kill9_then_recover_keeps_everything_up_to_last_chunk(peer, procs, tmp_p
     rec.wait_discoverable(peer)
     pub = _bench_publisher(2, 500.0, 6.0)
     assert pub.stdout is not None
-    assert pub.stdout.readline().strip() == "START"
+    for line in pub.stdout:      # DDS may print warnings of its own before the protocol lines
+        if line.strip() == "START":
+            break
+    else:
+        raise AssertionError("the publisher ended without starting")
     t_start = time.monotonic()
     mcap = bag / "bag_0.mcap"
     # kill once at least 3 chunks are on disk (each ~0.2 s of data)

@@ -272,6 +272,7 @@ class BagRecorder(Node):
         # that they keep running under --use-sim-time when /clock stops.
         self._stop_requested = 0
         self.drained = 0
+        self._held: list[tuple[str, bytes, int | None, int]] = []
         self._stop_gc = self.create_guard_condition(self._check_stop)
         signal.signal(signal.SIGINT, self._on_signal)
         signal.signal(signal.SIGTERM, self._on_signal)
@@ -345,6 +346,19 @@ class BagRecorder(Node):
     def _write(self, topic: str, t_ns: int, data: bytes, pub_ns: int | None, seq: int = 0) -> None:
         if self._closed:
             return
+        if t_ns <= 0 and self.args.use_sim_time:
+            # sim time and no /clock yet: hold the message, stamp it with the first clock time
+            if len(self._held) < 100_000:
+                self._held.append((topic, data, pub_ns, seq))
+                if len(self._held) == 1:
+                    self.get_logger().info("no /clock yet: holding messages until it starts")
+            else:
+                self.errors += 1
+            return
+        if self._held:
+            held, self._held = self._held, []
+            for h_topic, h_data, h_pub, h_seq in held:
+                self._write(h_topic, t_ns, h_data, h_pub, h_seq)
         try:
             # MCAP sequence: the publisher's sequence number (32 bits), as rosbag2 stores it
             self.writer.write(topic, t_ns, data, pub_ns, int(seq or 0) & 0xFFFFFFFF)
@@ -364,10 +378,9 @@ class BagRecorder(Node):
                         if got is None:
                             break
                         data, info = got
-                        self.writer.write(topic, self._now(), data,
-                                          info.get("source_timestamp") or None,
-                                          int(info.get("publication_sequence_number") or 0)
-                                          & 0xFFFFFFFF)
+                        self._write(topic, self._now(), data,
+                                    info.get("source_timestamp") or None,
+                                    info.get("publication_sequence_number", 0))
                         taken += 1
             except Exception as exc:  # an invalid handle at shutdown ends the drain of this topic
                 self.get_logger().debug(f"drain of {topic} stopped: {exc}")
@@ -377,8 +390,12 @@ class BagRecorder(Node):
     def close(self) -> None:
         if self._closed:
             return
-        self._closed = True
         self._drain_into_bag()
+        if self._held:  # /clock never came: keep the messages, at time 0
+            held, self._held = self._held, []
+            for h_topic, h_data, h_pub, h_seq in held:
+                self.writer.write(h_topic, 0, h_data, h_pub, int(h_seq or 0) & 0xFFFFFFFF)
+        self._closed = True
         if self.drained:
             print(f"[bag_record] took {self.drained} queued messages before closing", flush=True)
         info = self.writer.close()
