@@ -25,11 +25,18 @@
       actuator_model: true               # ESO input = achieved torque through the servo/rotor lag model
     pid:
       # Baseline: tau = I (kp e + kd (r' - rate) + ki int e); poles -w, -w, -w/2 with
-      # w = 10 rad/s (roll/pitch), 5 rad/s (yaw): among the best PIDs of the same tuning sweep.
-      kp_1_s2: [200.0, 200.0, 50.0]
-      kd_1_s: [25.0, 25.0, 12.5]
-      ki_1_s3: [500.0, 500.0, 62.5]
+      # w = 8 rad/s (roll/pitch), 5 rad/s (yaw): among the best of the load-rejection sweep and
+      # stable for 10 deg manoeuvres with the slew-limited servo (w = 10 limit-cycles there).
+      kp_1_s2: [128.0, 128.0, 50.0]
+      kd_1_s: [20.0, 20.0, 12.5]
+      ki_1_s3: [256.0, 256.0, 62.5]
       integral_limit_n_m: [0.12, 0.12, 0.2]
+      rate_max_rad_s: [3.0, 3.0, 2.0]    # angle -> rate cascade: rate demand limit (large steps)
+    reference:                           # reference profile (ADRC "transient profile"): r, r' limited to
+      enabled: true                      # what the vehicle can follow, so attitude steps do not saturate
+      bandwidth_rad_s: [8.0, 8.0, 6.0]   # and overshoot; constant references pass unchanged
+      rate_max_rad_s: [1.5, 1.5, 1.5]
+      accel_max_rad_s2: [3.0, 3.0, 4.0]  # roll/pitch: half of vane authority / inertia (0.12/0.02 = 6)
     failsafe:
       mocap_period_s: 0.008333333333333333   # 120 Hz state stream
       stale_frames: 3                    # no fresh valid state for 3 frames (25 ms) -> FAILSAFE

@@ -10,7 +10,7 @@ import pytest
 
 from ductopus_ros.core.controller import (
     MODE_ARMED, MODE_DISARMED, MODE_EMERGENCY, MODE_FAILSAFE, THRUST_ALTITUDE, AttitudeController,
-    ControllerConfig, LadrcConfig, SchedulingConfig, Setpoint, StateSample,
+    ControllerConfig, LadrcConfig, ReferenceConfig, SchedulingConfig, Setpoint, StateSample,
 )
 from ductopus_ros.core.params import ParameterError, VehicleParams, from_flat, read_parameter_file
 from harness import CONFIG
@@ -18,6 +18,7 @@ from harness import CONFIG
 V = VehicleParams()
 PERIOD = 1.0 / 120.0
 HOVER = Setpoint(thrust_n=V.hover_thrust_n)
+RAW_REFS = ControllerConfig(reference=ReferenceConfig(enabled=False))   # references unshaped
 
 
 def sample(t: float, roll: float = 0.0, pitch: float = 0.0, yaw: float = 0.0, valid: bool = True,
@@ -91,13 +92,13 @@ def test_failsafe_after_three_missing_frames_levels_ramps_and_disarms() -> None:
     assert out.mode == MODE_ARMED
     out = c.step(last + 3 * PERIOD + 0.001, None, sp)
     assert out.mode == MODE_FAILSAFE
-    assert out.eso.reference[0] == 0.0 and out.eso.reference[1] == 0.0   # level
     t0 = last + 3 * PERIOD + 0.001
     thrusts = []
     for k in range(1, 250):
         out = c.step(t0 + k * 0.005, None, sp)
         thrusts.append(out.thrust_n)
     assert thrusts[-1] == pytest.approx(0.8 * V.hover_thrust_n, rel=1e-6)
+    assert abs(out.eso.reference[0]) < 1e-4 and abs(out.eso.reference[1]) < 1e-4   # levelled
     assert all(a >= b - 1e-12 for a, b in zip(thrusts, thrusts[1:]))       # monotone ramp down
     # a returning state does not end the failsafe: latched
     tr = t0 + 1.0
@@ -151,7 +152,7 @@ def test_emergency_stop_zeroes_at_once_and_latches() -> None:
 
 
 def test_nan_setpoint_and_state_are_dropped_and_counted() -> None:
-    c, t = armed_controller()
+    c, t = armed_controller(RAW_REFS)
     good = Setpoint(roll=0.1, thrust_n=V.hover_thrust_n)
     c.step(t, sample(t), good)
     for k in range(1, 20):
@@ -167,7 +168,7 @@ def test_nan_setpoint_and_state_are_dropped_and_counted() -> None:
 
 
 def test_setpoint_limits_are_applied() -> None:
-    c, t = armed_controller()
+    c, t = armed_controller(RAW_REFS)
     out = c.step(t, sample(t), Setpoint(roll=2.0, pitch=-2.0, thrust_n=1e3))
     assert out.eso.reference[0] == pytest.approx(0.5) and out.eso.reference[1] == pytest.approx(-0.5)
     assert out.thrust_n == pytest.approx(30.0)
@@ -203,7 +204,7 @@ def test_bad_gains_are_refused_with_a_reason() -> None:
 
 
 def test_yaw_setpoint_across_pi_turns_the_short_way() -> None:
-    c = AttitudeController(V)
+    c = AttitudeController(V, RAW_REFS)
     t = 0.0
     for _ in range(5):
         c.step(t, sample(t, yaw=math.pi - 0.05), HOVER)
@@ -245,6 +246,20 @@ def test_altitude_hold_rejects_an_added_mass_and_estimates_it() -> None:
     assert out.eso.estimated_mass == pytest.approx(m0 + 0.065, abs=0.01)
 
 
+def test_reference_shaping_reaches_a_step_without_overshoot_and_limits() -> None:
+    c, t = armed_controller()
+    sp = Setpoint(roll=math.radians(10.0), thrust_n=V.hover_thrust_n)
+    refs, rates = [], []
+    for k in range(1, 300):
+        out = c.step(t + k * 0.005, None if k % 2 else sample(t + k * 0.005), sp)
+        refs.append(out.eso.reference[0])
+    steps = np.diff(refs) / 0.005
+    assert max(refs) <= math.radians(10.0) + 1e-9                 # no overshoot of the profile
+    assert refs[-1] == pytest.approx(math.radians(10.0), abs=1e-4)  # reached within 1.5 s
+    assert np.max(np.abs(steps)) <= 1.5 + 1e-6                      # rate limit
+    assert np.max(np.abs(np.diff(steps) / 0.005)) <= 3.0 + 1e-3     # acceleration limit
+
+
 def test_parameter_file_equals_the_defaults() -> None:
     flat = read_parameter_file(CONFIG / "attitude_controller.yaml")
     core = {k: v for k, v in flat.items() if not k.startswith("scheduling.")}
@@ -267,7 +282,7 @@ def test_position_hold_tilts_towards_the_target_for_any_yaw() -> None:
 
 
 def test_position_hold_setpoint_drives_the_attitude_references() -> None:
-    c, t = armed_controller()
+    c, t = armed_controller(RAW_REFS)
     sp = Setpoint(thrust_n=V.hover_thrust_n, position_hold=True, position_ned=(0.5, 0.0, -1.0))
     out = c.step(t, sample(t), sp)
     assert out.eso.reference[1] < 0.0 and out.eso.reference[0] == pytest.approx(0.0, abs=1e-12)

@@ -39,15 +39,15 @@ def test_ladrc_rejects_a_0p05_nm_step_within_0p32s_and_beats_pid_on_iae() -> Non
     pid = _run("pid", load_torque_n_m=0.05)
     assert lad.peak_deviation_deg < 0.9          # measured 0.78 deg
     assert lad.recovery_time_s < 0.32            # measured 0.25 s
-    assert pid.peak_deviation_deg < 0.9          # measured 0.68 deg
-    assert pid.recovery_time_s < 0.4             # measured 0.27 s
-    assert lad.iae_rad_s < 0.78 * pid.iae_rad_s  # measured ratio 0.68
+    assert pid.peak_deviation_deg < 1.1          # measured 0.95 deg
+    assert pid.recovery_time_s < 0.75            # measured 0.60 s
+    assert lad.iae_rad_s < 0.5 * pid.iae_rad_s   # measured ratio 0.35
 
 
 def test_pid_rejects_the_65g_attach_with_its_integral() -> None:
     r = _run("pid", load_torque_n_m=LOAD_65G, initial_load_torque_n_m=BIAS_45G)
-    assert r.peak_deviation_deg < 3.6            # measured 3.13 deg
-    assert r.recovery_time_s < 0.9               # measured 0.65 s
+    assert r.peak_deviation_deg < 3.7            # measured 3.30 deg
+    assert r.recovery_time_s < 1.0               # measured 0.89 s
     assert abs(math.degrees(r.roll_rad[-1])) < 0.5
 
 
@@ -92,7 +92,7 @@ def test_actuator_lag_model_follows_first_order_with_slew_limit() -> None:
     assert lag.value == pytest.approx(0.1 * (1 - math.exp(-1.0)))
 
 
-def test_ladrc_beats_pid_2x_under_realistic_mocap_noise() -> None:
+def test_ladrc_beats_pid_under_realistic_mocap_noise() -> None:
     """With 1e-3 rad mocap attitude noise the PID's differentiated rate turns into torque noise
     that eats the servo slew; the ESO needs no rate measurement. Seeded noise: deterministic."""
     lad = _run("ladrc", load_torque_n_m=LOAD_65G, initial_load_torque_n_m=BIAS_45G,
@@ -100,5 +100,5 @@ def test_ladrc_beats_pid_2x_under_realistic_mocap_noise() -> None:
     pid = _run("pid", load_torque_n_m=LOAD_65G, initial_load_torque_n_m=BIAS_45G,
                measurement_noise_rad=1e-3)
     assert lad.peak_deviation_deg < 3.8 and lad.recovery_time_s < 0.8   # measured 3.43 / 0.57
-    assert pid.peak_deviation_deg > 2.0 * lad.peak_deviation_deg        # measured 2.13 x
-    assert pid.iae_rad_s > 4.0 * lad.iae_rad_s                          # measured 6.7 x
+    assert pid.peak_deviation_deg > 1.4 * lad.peak_deviation_deg        # measured 1.67 x
+    assert pid.iae_rad_s > 1.8 * lad.iae_rad_s                          # measured 2.24 x

@@ -36,7 +36,7 @@ import numpy as np
 
 from .allocation import Allocator, AllocatorConfig
 from .eso import DISCRETIZATIONS, wrap_pi
-from .ladrc import ActuatorLag, LadrcAxis, check_bandwidths
+from .ladrc import ActuatorLag, LadrcAxis, ReferenceShaper, check_bandwidths
 from .outer_loop import AltitudeConfig, AltitudeHold, PositionHold, PositionHoldConfig
 from .params import ParameterError, VehicleParams, spec
 from .pid import PidAxis, pid_gains_for_bandwidth
@@ -76,7 +76,7 @@ def _pid_defaults(w: tuple[float, ...], a: float = 0.5) -> tuple[tuple[float, ..
 # noise into torque noise that eats the servo slew (limit cycles); w_c is bounded by the servo.
 _W_C = (10.0, 10.0, 6.0)
 _W_O = (40.0, 40.0, 24.0)
-_PID_KP, _PID_KD, _PID_KI = _pid_defaults((10.0, 10.0, 5.0))
+_PID_KP, _PID_KD, _PID_KI = _pid_defaults((8.0, 8.0, 5.0))
 
 
 @dataclass(frozen=True)
@@ -109,7 +109,7 @@ class LadrcConfig:
 class PidConfig:
     """PID baseline per axis [roll, pitch, yaw] in acceleration units times inertia (``pid.*``).
 
-    Defaults place the rigid-body poles at -w, -w, -w/2 with w = 10 rad/s (roll, pitch) and
+    Defaults place the rigid-body poles at -w, -w, -w/2 with w = 8 rad/s (roll, pitch) and
     5 rad/s (yaw), the best PID of the same tuning sweep as the LADRC defaults.
     """
 
@@ -118,6 +118,25 @@ class PidConfig:
     ki_1_s3: tuple[float, ...] = spec(_PID_KI, "1/s^3", "integral gain", lo=0.0, hi=1e8, length=3)
     integral_limit_n_m: tuple[float, ...] = spec((0.12, 0.12, 0.2), "N m", "clamp of the integral "
                                                  "torque", lo=0.0, length=3)
+    rate_max_rad_s: tuple[float, ...] = spec((3.0, 3.0, 2.0), "rad/s", "limit of the rate demand "
+                                             "k_p/k_d e of the angle -> rate cascade", lo=0.0,
+                                             lo_open=True, length=3)
+
+
+@dataclass(frozen=True)
+class ReferenceConfig:
+    """Reference shaping per axis [roll, pitch, yaw] (``reference.*``): see ladrc.ReferenceShaper."""
+
+    enabled: bool = spec(True, "", "shape attitude references to what the vehicle can follow")
+    bandwidth_rad_s: tuple[float, ...] = spec((8.0, 8.0, 6.0), "rad/s", "profile bandwidth",
+                                              lo=0.0, lo_open=True, hi=1000.0, length=3)
+    rate_max_rad_s: tuple[float, ...] = spec((1.5, 1.5, 1.5), "rad/s", "profile rate limit",
+                                             lo=0.0, lo_open=True, length=3)
+    accel_max_rad_s2: tuple[float, ...] = spec((3.0, 3.0, 4.0), "rad/s^2",
+                                               "profile acceleration limit (roll/pitch: half the "
+                                               "vane authority / inertia: the servo slew needs "
+                                               "the rest)", lo=0.0, lo_open=True,
+                                               length=3)
 
 
 @dataclass(frozen=True)
@@ -159,6 +178,7 @@ class ControllerConfig:
                                      "the ESO is fed the (limited) demand instead", lo=0.0)
     ladrc: LadrcConfig = field(default_factory=LadrcConfig)
     pid: PidConfig = field(default_factory=PidConfig)
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     altitude: AltitudeConfig = field(default_factory=AltitudeConfig)
     position: PositionHoldConfig = field(default_factory=PositionHoldConfig)
@@ -307,6 +327,7 @@ class AttitudeController:
                                  self.config.ladrc.discretization)
         self._pos = PositionHold(self.config.position, vehicle.body.gravity_m_s2)
         self._axes = self._make_axes(self.config)
+        self._shapers = self._make_shapers(self.config)
         self._output = self._zero_output(measurement_used=False)
 
     # --- construction / parameters -----------------------------------------------------------
@@ -320,8 +341,15 @@ class AttitudeController:
                                       self._actuator_lag(i) if c.ladrc.actuator_model else None))
             else:
                 axes.append(PidAxis(c.pid.kp_1_s2[i], c.pid.kd_1_s[i], c.pid.ki_1_s3[i],
-                                    self.inertia[i], c.pid.integral_limit_n_m[i], wrap))
+                                    self.inertia[i], c.pid.integral_limit_n_m[i], wrap,
+                                    c.pid.rate_max_rad_s[i]))
         return axes
+
+    @staticmethod
+    def _make_shapers(c: ControllerConfig) -> list[ReferenceShaper]:
+        r = c.reference
+        return [ReferenceShaper(r.bandwidth_rad_s[i], r.rate_max_rad_s[i], r.accel_max_rad_s2[i],
+                                wrap=(i == 2)) for i in range(3)]
 
     def _actuator_lag(self, axis: int) -> ActuatorLag:
         """Torque dynamics of an axis from the vehicle parameters: vanes for roll/pitch (servo lag,
@@ -344,6 +372,10 @@ class AttitudeController:
         """
         old = self.config
         self.config = config
+        for i, sh in enumerate(self._shapers):
+            sh.bandwidth = config.reference.bandwidth_rad_s[i]
+            sh.rate_max = config.reference.rate_max_rad_s[i]
+            sh.accel_max = config.reference.accel_max_rad_s2[i]
         self._alt.set_config(config.altitude)
         self._pos.set_config(config.position)
         if config.controller_type != old.controller_type or \
@@ -368,6 +400,7 @@ class AttitudeController:
             else:
                 ax.set_gains(config.pid.kp_1_s2[i], config.pid.kd_1_s[i], config.pid.ki_1_s3[i],
                              self.inertia[i], config.pid.integral_limit_n_m[i])
+                ax.rate_max_rad_s = config.pid.rate_max_rad_s[i]
             self._absorb(ax, ax.signals.reference, before)
 
     @staticmethod
@@ -409,6 +442,7 @@ class AttitudeController:
         previous = self.mode
         for i, ax in enumerate(self._axes):
             ax.reset((meas.roll, meas.pitch, meas.yaw)[i], meas.rate_frd[i])
+            self._shapers[i].reset((meas.roll, meas.pitch, meas.yaw)[i])
         self._alt.active = False
         self._pos.reset()
         self._torque_cmd = [0.0, 0.0, 0.0]
@@ -550,6 +584,13 @@ class AttitudeController:
         rates = meas.rate_frd if meas is not None else (None, None, None)
         refs = (roll_r, pitch_r, yaw_r)
         ref_rates = (0.0, 0.0, yaw_rate_r)
+        ref_accels = (0.0, 0.0, 0.0)
+        if self.config.reference.enabled and self.mode in (MODE_ARMED, MODE_FAILSAFE):
+            sh = self._shapers
+            r0, d0, a0 = sh[0].update(h, roll_r, 0.0)
+            r1, d1, a1 = sh[1].update(h, pitch_r, 0.0)
+            r2, d2, a2 = sh[2].update(h, yaw_r, yaw_rate_r)
+            refs, ref_rates, ref_accels = (r0, r1, r2), (d0, d1, d2), (a0, a1, a2)
         lim = self.config.torque_limit_n_m
         torque = [0.0, 0.0, 0.0]
         for i, ax in enumerate(self._axes):
@@ -560,7 +601,7 @@ class AttitudeController:
                 if not flying:
                     ax.saturation = 0
                     ax.integral = 0.0
-            u = ax.update(h, y[i], applied[i], refs[i], ref_rates[i], rates[i])
+            u = ax.update(h, y[i], applied[i], refs[i], ref_rates[i], rates[i], ref_accels[i])
             self._torque_req[i] = u
             torque[i] = min(max(u, -lim[i]), lim[i])
 

@@ -113,18 +113,20 @@ class LadrcAxis:
         if self.actuator is not None:
             self.actuator.reset(0.0)
 
-    def law(self, reference_rad: float, reference_rate_rad_s: float = 0.0) -> tuple[float, float]:
-        """(u0, u) of the paper's control law for the current estimate."""
+    def law(self, reference_rad: float, reference_rate_rad_s: float = 0.0,
+            reference_accel_rad_s2: float = 0.0) -> tuple[float, float]:
+        """(u0, u) of the paper's control law for the current estimate (plus the reference
+        rate and acceleration feed-forward of a shaped reference; both 0 in the paper)."""
         eso = self.eso
         e = reference_rad - eso.z1
         if self.wrap:
             e = wrap_pi(e)
-        u0 = self.kp * e + self.kd * (reference_rate_rad_s - eso.z2)
+        u0 = self.kp * e + self.kd * (reference_rate_rad_s - eso.z2) + reference_accel_rad_s2
         return u0, (u0 - eso.z3) / eso.b0
 
     def update(self, h_s: float, measurement_rad: float | None, applied_torque_n_m: float,
                reference_rad: float, reference_rate_rad_s: float = 0.0,
-               rate_rad_s: float | None = None) -> float:
+               rate_rad_s: float | None = None, reference_accel_rad_s2: float = 0.0) -> float:
         """One control step.
 
         h_s: real time since the previous step, over which ``applied_torque_n_m`` acted.
@@ -138,6 +140,52 @@ class LadrcAxis:
         eso.predict(h_s, applied_torque_n_m)
         if measurement_rad is not None:
             eso.correct(measurement_rad)
-        u0, u = self.law(reference_rad, reference_rate_rad_s)
+        u0, u = self.law(reference_rad, reference_rate_rad_s, reference_accel_rad_s2)
         self.signals = AxisSignals(reference_rad, eso.z1, eso.z2, eso.z3, u0, u, eso.b0)
         return u
+
+
+class ReferenceShaper:
+    """Second-order reference profile with rate and acceleration limits (the 'transient profile'
+    / tracking differentiator of ADRC practice), per axis.
+
+    An attitude step of 10 deg asks a w_c = 10 rad/s loop for ~17 rad/s^2, three times what
+    0.12 N m of vane authority gives a 0.02 kg m^2 airframe; the saturated loop then overshoots.
+    The shaper moves the reference the controller tracks as fast as the vehicle can follow
+    (critically damped at ``bandwidth_rad_s``, |r'| <= rate_max, |r''| <= accel_max) and hands the
+    control law the matching reference rate. Constant references (hover, load attach) pass
+    unchanged once reached.
+    """
+
+    def __init__(self, bandwidth_rad_s: float, rate_max_rad_s: float, accel_max_rad_s2: float,
+                 wrap: bool = False) -> None:
+        self.bandwidth = float(bandwidth_rad_s)
+        self.rate_max = float(rate_max_rad_s)
+        self.accel_max = float(accel_max_rad_s2)
+        self.wrap = wrap
+        self.r = 0.0
+        self.r_dot = 0.0
+        self.r_ddot = 0.0
+
+    def reset(self, value: float, rate: float = 0.0) -> None:
+        self.r = wrap_pi(value) if self.wrap else float(value)
+        self.r_dot = max(min(float(rate), self.rate_max), -self.rate_max)
+        self.r_ddot = 0.0
+
+    def update(self, h_s: float, target: float, target_rate: float = 0.0
+               ) -> tuple[float, float, float]:
+        """Advance by h_s towards ``target``; returns (r, r', r'') for the control law."""
+        if h_s > 0.0:
+            w = self.bandwidth
+            e = target - self.r
+            if self.wrap:
+                e = wrap_pi(e)
+            acc = w * w * e + 2.0 * w * (target_rate - self.r_dot)
+            acc = max(min(acc, self.accel_max), -self.accel_max)
+            r_dot = max(min(self.r_dot + acc * h_s, self.rate_max), -self.rate_max)
+            self.r_ddot = (r_dot - self.r_dot) / h_s
+            self.r += 0.5 * (self.r_dot + r_dot) * h_s
+            self.r_dot = r_dot
+            if self.wrap:
+                self.r = wrap_pi(self.r)
+        return self.r, self.r_dot, self.r_ddot

@@ -5,7 +5,9 @@ not kick) + integral, in acceleration units scaled by the inertia:
 
     tau = I (k_p (r - y) + k_d (r' - y') + k_i \\int (r - y) dt).
 
-Anti-windup from saturation: the integral does not grow while the allocator reports the axis
+The P and D parts are implemented as an angle -> rate cascade, k_d (sat(k_p/k_d e + r') - y'),
+with the rate demand limited to ``rate_max_rad_s`` (as PX4 does); for small errors it is exactly
+the parallel form above. Anti-windup from saturation: the integral does not grow while the allocator reports the axis
 saturated in the direction the error would push it (conditional integration), and its torque is
 clamped to ``integral_limit_n_m``.
 
@@ -31,8 +33,10 @@ class PidAxis:
     """Angle-P, rate-D, integral controller of one axis; output is a torque (N m)."""
 
     def __init__(self, kp: float, kd: float, ki: float, inertia_kg_m2: float,
-                 integral_limit_n_m: float, wrap: bool = False) -> None:
+                 integral_limit_n_m: float, wrap: bool = False,
+                 rate_max_rad_s: float = math.inf) -> None:
         self.wrap = wrap
+        self.rate_max_rad_s = rate_max_rad_s
         self.set_gains(kp, kd, ki, inertia_kg_m2, integral_limit_n_m)
         self.integral = 0.0          # rad/s^2 (acceleration units)
         self._y = 0.0
@@ -62,16 +66,26 @@ class PidAxis:
         self._rate = float(rate_rad_s)
         self._since_measurement_s = 0.0
 
-    def law(self, reference_rad: float, reference_rate_rad_s: float = 0.0) -> tuple[float, float]:
+    def law(self, reference_rad: float, reference_rate_rad_s: float = 0.0,
+            reference_accel_rad_s2: float = 0.0) -> tuple[float, float]:
         e = reference_rad - self._y
         if self.wrap:
             e = wrap_pi(e)
-        u0 = self.kp * e + self.kd * (reference_rate_rad_s - self._rate) + self.integral
+        if self.kd > 0.0:
+            # k_p e + k_d (r' - y') written as k_d (rate_sp - y') with rate_sp = k_p/k_d e + r',
+            # and rate_sp limited (PX4-style angle -> rate cascade): identical for small errors,
+            # but a large attitude step asks for a bounded rate instead of winding the vanes
+            # into saturation and overshooting.
+            lim = self.rate_max_rad_s
+            rate_sp = min(max(self.kp / self.kd * e + reference_rate_rad_s, -lim), lim)
+            u0 = self.kd * (rate_sp - self._rate) + self.integral + reference_accel_rad_s2
+        else:
+            u0 = self.kp * e + self.integral + reference_accel_rad_s2
         return u0, self.inertia * u0
 
     def update(self, h_s: float, measurement_rad: float | None, applied_torque_n_m: float,
                reference_rad: float, reference_rate_rad_s: float = 0.0,
-               rate_rad_s: float | None = None) -> float:
+               rate_rad_s: float | None = None, reference_accel_rad_s2: float = 0.0) -> float:
         """One step; P and D use the latest measurement (held between samples), the integral
         advances only when a new measurement arrives, by the real time since the previous one."""
         self._since_measurement_s += max(h_s, 0.0)
@@ -87,6 +101,6 @@ class PidAxis:
                 lim = self.integral_limit_n_m / self.inertia
                 self.integral = min(max(self.integral, -lim), lim)
             self._since_measurement_s = 0.0
-        u0, u = self.law(reference_rad, reference_rate_rad_s)
+        u0, u = self.law(reference_rad, reference_rate_rad_s, reference_accel_rad_s2)
         self.signals = AxisSignals(reference_rad, self._y, self._rate, -self.integral, u0, u, self.b0)
         return u
