@@ -161,6 +161,11 @@ def start_node(procs: list, peer, **params: Any) -> NodeProcess:
     node = NodeProcess("mocap_ingest", params=params).start()
     procs.append(node)
     node.wait_discoverable(peer, 45.0)       # generous: CI boxes run many suites at once
+    # the first /diagnostics proves the executor spins: a SIGINT before that lands in
+    # node_util.run's executor construction (reported to the integrator), not in the node
+    diag = peer.collect(DiagnosticArray, names.DIAGNOSTICS, 10)
+    diag.wait_for(lambda m: any("mocap_ingest" in s.name for s in m.status), 45.0,
+                  "the first diagnostics of mocap_ingest")
     return node
 
 
