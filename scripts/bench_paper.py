@@ -237,6 +237,8 @@ def fly(sc: S.Scenario, controller_type: str, control_rate_hz: float = 200.0,
                 iae_attach_deg_s=sum(a.iae_deg_s for a in res.attaches),
                 peak_attach_deg=max((a.peak_deviation_deg for a in res.attaches), default=math.nan),
                 mean_peak_attach_deg=float(np.mean([a.peak_deviation_deg for a in res.attaches]))
+                if res.attaches else math.nan,
+                mean_recovery_s=float(np.mean([a.recovery_s for a in res.attaches]))
                 if res.attaches else math.nan)
     return res, info
 
@@ -266,6 +268,7 @@ def main() -> int:
     ratio_peak_max = pid["peak_attach_deg"] / lad["peak_attach_deg"]
     ratio_iae = pid["iae_attach_deg_s"] / lad["iae_attach_deg_s"]
     ratio_iae_total = pid["iae_total_deg_s"] / lad["iae_total_deg_s"]
+    ratio_rec = pid["mean_recovery_s"] / lad["mean_recovery_s"]
     print("\n=== PID / LADRC (goal >= 2)")
     print(f"peak attach deviation (mean over attaches): {pid['mean_peak_attach_deg']:.2f} / "
           f"{lad['mean_peak_attach_deg']:.2f} deg = {ratio_peak:.2f}x")
@@ -273,6 +276,8 @@ def main() -> int:
           f"{lad['peak_attach_deg']:.2f} deg = {ratio_peak_max:.2f}x")
     print(f"IAE of the attach windows:                  {pid['iae_attach_deg_s']:.2f} / "
           f"{lad['iae_attach_deg_s']:.2f} deg s = {ratio_iae:.2f}x")
+    print(f"recovery to 0.5 deg (mean over attaches):   {pid['mean_recovery_s']:.3f} / "
+          f"{lad['mean_recovery_s']:.3f} s = {ratio_rec:.2f}x")
     print(f"IAE of the whole flight (3 axes):           {pid['iae_total_deg_s']:.2f} / "
           f"{lad['iae_total_deg_s']:.2f} deg s = {ratio_iae_total:.2f}x")
     if opts.json:
@@ -288,6 +293,9 @@ def main() -> int:
         ["LADRC vs PID (paper flight, core sim)", "IAE attach windows (deg s)",
          f"{lad['iae_attach_deg_s']:.2f}", f"{pid['iae_attach_deg_s']:.2f}",
          f"{ratio_iae:.2f}x", ">= 2x", "PASS" if ratio_iae >= 2 else "FAIL"],
+        ["LADRC vs PID (paper flight, core sim)", "recovery to 0.5 deg, mean (s)",
+         f"{lad['mean_recovery_s']:.3f}", f"{pid['mean_recovery_s']:.3f}", f"{ratio_rec:.2f}x", "-",
+         "-"],
         ["LADRC vs PID (paper flight, core sim)", "IAE whole flight (deg s)",
          f"{lad['iae_total_deg_s']:.2f}", f"{pid['iae_total_deg_s']:.2f}",
          f"{ratio_iae_total:.2f}x", "-", "-"],
