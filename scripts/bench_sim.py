@@ -35,15 +35,18 @@ V = VehicleParams()
 HOVER = SimConfig(initial=InitialParams(altitude_m=1.0, hovering=True))
 
 
-def bench_plant(seconds: float, repeats: int = 3) -> list[float]:
-    out = []
+def bench_plant(seconds: float, repeats: int = 3) -> tuple[list[float], list[float]]:
+    """Wall-time and CPU-time real-time factors (CPU time is what the code costs; wall time
+    also shows what the other processes on a shared machine take away)."""
+    wall, cpu = [], []
     for _ in range(repeats):
         sim = Simulator(V, HOVER)
         n = int(seconds / sim.dt_s)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sim.advance(n)
-        out.append(seconds / (time.perf_counter() - t0))
-    return out
+        wall.append(seconds / (time.perf_counter() - t0))
+        cpu.append(seconds / max(time.process_time() - c0, 1e-9))
+    return wall, cpu
 
 
 class _Timed:
@@ -63,8 +66,9 @@ class _Timed:
             self.calls += 1
 
 
-def bench_closed_loop(seconds: float, repeats: int = 3) -> tuple[list[float], dict[str, float]]:
-    rtfs = []
+def bench_closed_loop(seconds: float, repeats: int = 3
+                      ) -> tuple[list[float], list[float], dict[str, tuple]]:
+    rtfs, cpus = [], []
     shares: dict[str, float] = {}
     for i in range(repeats):
         sim = Simulator(V, HOVER)
@@ -76,9 +80,10 @@ def bench_closed_loop(seconds: float, repeats: int = 3) -> tuple[list[float], di
                       "controller (AttitudeController.step)": _Timed(ctl, "step"),
                       "allocator (Allocator.allocate)": _Timed(alloc, "allocate")}
         sp = Setpoint(thrust_n=V.hover_thrust_n)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         loop.run(seconds, sp, log=False)
         wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
         if timers:
             for name, t in timers.items():
                 shares[name] = (t.total / wall, t.total / t.calls * 1e6, t.calls)
@@ -86,7 +91,8 @@ def bench_closed_loop(seconds: float, repeats: int = 3) -> tuple[list[float], di
             shares["loop glue (CoreClosedLoop)"] = (rest / wall, float("nan"), 0)
         else:
             rtfs.append(seconds / wall)
-    return rtfs, shares
+            cpus.append(seconds / max(cpu, 1e-9))
+    return rtfs, cpus, shares
 
 
 def bench_rate_tradeoff(seconds: float, rate_hz: float) -> tuple[float, float]:
@@ -111,6 +117,15 @@ def bench_rate_tradeoff(seconds: float, rate_hz: float) -> tuple[float, float]:
     rtf, other = run(rate_hz)
     roll_other = np.interp(ref.time_s, other.time_s, other.roll)
     return rtf, float(np.degrees(np.max(np.abs(roll_other - ref.roll))))
+
+
+def _cpu_s(pid: int) -> float:
+    """utime + stime of a process (s), from /proc."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def bench_ros(seconds: float) -> float | None:
@@ -161,15 +176,23 @@ def bench_ros(seconds: float) -> float | None:
             print(f"  ROS graph: could not arm the controller (logs in {logs})")
             return None
         clock.clear()
-        t_end = time.monotonic() + 600
+        cpu0s = [_cpu_s(p.pid) for p in procs]
+        cpu0 = sum(cpu0s)
+        t_end = time.monotonic() + max(60.0, 30.0 * seconds)   # give up on a stalled graph
         while time.monotonic() < t_end and (not clock or clock[-1][1] - clock[0][1] < seconds):
             rclpy.spin_once(node, timeout_sec=0.05)
         if len(clock) < 2:
             return None
+        cpus = [_cpu_s(p.pid) - c for p, c in zip(procs, cpu0s)]
+        cpu = sum(cpus)
         (w0, s0), (w1, s1) = clock[0], clock[-1]
         steps = len(clock)
         print(f"  ROS graph lockstep: {s1 - s0:.2f} s simulated in {w1 - w0:.2f} s wall, "
-              f"{steps} /clock steps, {(w1 - w0) / steps * 1e3:.2f} ms wall per 5 ms step")
+              f"{steps} /clock steps, {(w1 - w0) / steps * 1e3:.2f} ms wall per 5 ms step; "
+              f"the three nodes used {cpu:.2f} s CPU ({cpu / steps * 1e3:.2f} ms per step, "
+              f"CPU-bound real-time factor {(s1 - s0) / max(cpu, 1e-9):.2f}x)")
+        steps_ms = ", ".join(f"{exe} {c / steps * 1e3:.2f}" for exe, c in zip(cmds, cpus))
+        print(f"    CPU per lockstep step (ms): {steps_ms}")
         return (s1 - s0) / (w1 - w0)
     finally:
         node.destroy_node()
@@ -192,19 +215,19 @@ def main() -> int:
     print(f"core simulator, physics {HOVER.physics.rate_hz:.0f} Hz RK4, mocap "
           f"{HOVER.mocap.rate_hz:.0f} Hz, load average {os.getloadavg()[0]:.1f} on "
           f"{os.cpu_count()} cores")
-    plant = bench_plant(a.seconds)
+    plant, plant_cpu = bench_plant(a.seconds)
     print(f"  plant only (open loop):         real-time factor median {statistics.median(plant):7.1f}x "
-          f"(runs {', '.join(f'{x:.1f}' for x in plant)}), "
-          f"{1e6 / (statistics.median(plant) * 1000):.1f} us per physics step")
-    rtfs, shares = bench_closed_loop(a.seconds)
+          f"(runs {', '.join(f'{x:.1f}' for x in plant)}), CPU-time {max(plant_cpu):.1f}x = "
+          f"{1e6 / (max(plant_cpu) * HOVER.physics.rate_hz):.1f} us CPU per physics step")
+    rtfs, cpus, shares = bench_closed_loop(a.seconds)
     med = statistics.median(rtfs)
     print(f"  closed loop (core controller):  real-time factor median {med:7.1f}x "
-          f"(runs {', '.join(f'{x:.1f}' for x in rtfs)}); target >= 200x: "
-          f"{'met' if med >= 200 else 'NOT met'}")
+          f"(runs {', '.join(f'{x:.1f}' for x in rtfs)}), CPU-time {max(cpus):.1f}x; "
+          f"target >= 200x: {'met' if med >= 200 else 'NOT met'}")
     for name, (share, per_call_us, calls) in shares.items():
         extra = f", {per_call_us:6.1f} us per call ({calls} calls)" if calls else ""
         print(f"    {name:38s} {share * 100:5.1f} % of wall time{extra}")
-    rtf250, err = bench_rate_tradeoff(min(a.seconds, 5.0), 250.0)
+    rtf250, err = bench_rate_tradeoff(5.0, 250.0)
     print(f"  for Monte-Carlo runs: physics.rate_hz 250 gives {rtf250:.1f}x closed loop (mocap "
           f"path); roll differs from 1 kHz by at most {err:.4f} deg over a 45 g load step")
     if not a.no_ros:
