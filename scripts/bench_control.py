@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ductopus_ros.core.allocation import Allocator  # noqa: E402
 from ductopus_ros.core.controller import (  # noqa: E402
-    AttitudeController, ControllerConfig, LadrcConfig, PidConfig, Setpoint, StateSample,
+    AttitudeController, ControllerConfig, LadrcConfig, PidConfig, Setpoint,
     simulate_roll_load_step,
 )
 from ductopus_ros.core.params import VehicleParams  # noqa: E402

@@ -40,7 +40,7 @@ from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeS
 from .. import names, node_util
 from ..core import params as P
 from ..core.controller import (
-    MODE_ARMED, MODE_DISARMED, MODE_EMERGENCY, MODE_FAILSAFE, MODE_NAMES, AttitudeController,
+    MODE_ARMED, MODE_EMERGENCY, MODE_FAILSAFE, MODE_NAMES, AttitudeController,
     ControlOutput, ControllerConfig, SchedulingConfig, Setpoint, StateSample,
 )
 
