@@ -231,3 +231,15 @@ def test_core_closed_loop_is_reproducible_with_the_same_seeds():
     assert np.array_equal(a.time_s, b.time_s) and np.array_equal(a.roll, b.roll)
     assert np.array_equal(a.torque_frd, b.torque_frd)
     assert np.abs(a.roll).max() > 0.0          # the gusts and noise did act
+
+
+def test_fast_kinematics_equal_true_state_with_a_load_off_the_cg():
+    sim = Simulator(V, HOVER)
+    sim.set_magnets([1.0] * 8)
+    assert sim.attach_load([2], 0.05).success
+    sim.step(None, 0.3)                            # tumbling a little under the load torque
+    p, v, q, w = sim.kinematics()
+    st = sim.true_state()
+    assert np.allclose(p, st.position_ned, atol=1e-15) and np.allclose(q, st.q_ned_frd, atol=1e-15)
+    assert np.allclose(v, st.velocity_ned, atol=1e-12) and np.allclose(w, st.body_rate_frd)
+    assert np.linalg.norm(st.body_rate_frd) > 0.1

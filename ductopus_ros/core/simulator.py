@@ -479,6 +479,23 @@ class Simulator:
         """Mocap frames delivered by ``now_s`` (default: the current simulated time)."""
         return self.mocap.pop_ready(self.time() if now_s is None else now_s)
 
+    def kinematics(self) -> tuple[tuple[float, float, float], tuple[float, float, float],
+                                  tuple[float, float, float, float], tuple[float, float, float]]:
+        """Reference-point position and velocity (NED), q_ned_frd and body rates (FRD) as plain
+        floats: the fast subset of :meth:`true_state` for publishing at high rates."""
+        s = self.body.s
+        p, q = self._reference_pose()
+        wp, wq, wr = s[10], s[11], s[12]
+        cx, cy, cz = self._c
+        vx, vy, vz = s[3], s[4], s[5]
+        if cx or cy or cz:
+            r = self.body.rotation()
+            ux, uy, uz = wq * cz - wr * cy, wr * cx - wp * cz, wp * cy - wq * cx   # w x c
+            vx -= r[0] * ux + r[1] * uy + r[2] * uz
+            vy -= r[3] * ux + r[4] * uy + r[5] * uz
+            vz -= r[6] * ux + r[7] * uy + r[8] * uz
+        return p, (vx, vy, vz), q, (wp, wq, wr)
+
     def true_state(self) -> TrueState:
         b = self.body
         s = b.s

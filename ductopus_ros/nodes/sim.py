@@ -77,6 +77,10 @@ class SimNode(Node):
         self._next_status = 0.0
         self._truth_count = 0
         self._state_stamp_awaited: float | None = None
+        self._truth_msg = AttitudeState()
+        self._truth_msg.header.frame_id = "ned"
+        self._truth_msg.tracking_valid = True
+        self._truth_msg.source = AttitudeState.SOURCE_SIM_TRUTH
         # counters for diagnostics
         self.commands_received = 0
         self.commands_rejected = 0
@@ -369,24 +373,21 @@ class SimNode(Node):
             self.natnet_frames += 1
 
     def _publish_truth(self) -> None:
-        st = self.sim.true_state()
+        sim = self.sim
+        p, v, q, w = sim.kinematics()
+        roll, pitch, yaw = F.euler_zyx_from_quat(q)
         self._truth_count += 1
-        msg = AttitudeState()
-        msg.header.frame_id = "ned"
-        stamp = self._stamp(st.time_s)
+        msg = self._truth_msg           # one message object, refilled (cheaper than a new one)
+        stamp = self._stamp(sim.time())
         _to_time(msg.header.stamp, stamp)
         o = msg.orientation
-        o.w, o.x, o.y, o.z = (float(v) for v in st.q_ned_frd)
-        msg.roll, msg.pitch, msg.yaw = st.roll, st.pitch, st.yaw
-        w = msg.angular_velocity
-        w.x, w.y, w.z = (float(v) for v in st.body_rate_frd)
-        msg.position.x, msg.position.y, msg.position.z = (float(v) for v in st.position_ned)
-        msg.velocity.x, msg.velocity.y, msg.velocity.z = (float(v) for v in st.velocity_ned)
-        msg.tracking_valid = True
-        msg.stale = False
-        msg.age = 0.0
+        o.w, o.x, o.y, o.z = q
+        msg.roll, msg.pitch, msg.yaw = roll, pitch, yaw
+        a = msg.angular_velocity
+        a.x, a.y, a.z = w
+        msg.position.x, msg.position.y, msg.position.z = p
+        msg.velocity.x, msg.velocity.y, msg.velocity.z = v
         msg.frame_number = self._truth_count
-        msg.source = AttitudeState.SOURCE_SIM_TRUTH
         self.truth_pub.publish(msg)
         if self.p.publish_state:
             self.state_pub.publish(msg)
