@@ -59,5 +59,6 @@
       rate_hz: 200.0                     # predict-only tick rate between states (500 supported)
       mode: thread                       # thread (absolute deadlines) | timer (rclpy; forced with use_sim_time)
       gc_control: true                   # gc frozen after start-up, young-generation collections after ticks
-      eso_every: 1                       # publish control/eso every N-th step
+      eso_every: 1                       # publish control/eso every N-th step ...
+      eso_rate_max_hz: 100.0             # ... and at most at 100 Hz (mode changes at once; 0: no limit)
       diagnostics_rate_hz: 1.0

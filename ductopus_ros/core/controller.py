@@ -202,6 +202,8 @@ class SchedulingConfig:
                             "(read-only at run time)")
     eso_every: int = spec(1, "", "publish control/eso every N-th step (1: every step)", lo=1,
                           hi=1000)
+    eso_rate_max_hz: float = spec(100.0, "Hz", "publish control/eso at most this often (mode "
+                                  "changes always at once; 0: no limit)", lo=0.0, hi=10000.0)
     diagnostics_rate_hz: float = spec(1.0, "Hz", "rate of /diagnostics", lo=0.1, hi=50.0)
 
     @property

@@ -102,6 +102,7 @@ class AttitudeControllerNode(Node):
         self._source_stamp = None          # builtin_interfaces/Time of the state behind the output
         self._source_stamp_s = math.nan
         self._published = 0
+        self._eso_at = -math.inf
         self._rejected_msgs = 0
         self._last_mode = self.core.mode
         self._tick_late_s: list[float] = []
@@ -290,6 +291,7 @@ class AttitudeControllerNode(Node):
         changed = out.mode != self._last_mode
         if changed:
             self._log_mode(out.mode)
+            self._eso_at = time.monotonic()
             self.pub_eso.publish(self._eso_msg(out))
         self._last_mode = out.mode
         w = WrenchStamped()
@@ -303,7 +305,11 @@ class AttitudeControllerNode(Node):
         w.wrench.torque.x, w.wrench.torque.y, w.wrench.torque.z = float(tau[0]), float(tau[1]), float(tau[2])
         self.pub_wrench.publish(w)
         if not changed and self._published % self.sched.eso_every == 0:
-            self.pub_eso.publish(self._eso_msg(out))
+            now = time.monotonic()
+            rate = self.sched.eso_rate_max_hz
+            if rate <= 0.0 or now - self._eso_at >= 1.0 / rate:
+                self._eso_at = now
+                self.pub_eso.publish(self._eso_msg(out))
 
     def _eso_msg(self, out: ControlOutput) -> EsoState:
         e = out.eso
