@@ -17,12 +17,14 @@ from __future__ import annotations
 import array
 import math
 import select
+import signal
 import threading
 import time
 
+import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import SetParametersResult
 from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
 
@@ -43,6 +45,10 @@ _LIVE_PREFIXES = ("maps.rc.", "publish_rc")
 class MavlinkBridge(Node):
     def __init__(self) -> None:
         super().__init__("mavlink_bridge")
+        # Ctrl-C shuts the context down (as SIGTERM does in node_util.run) instead of raising
+        # KeyboardInterrupt at a random bytecode: at 200-500 callbacks/s it otherwise lands in the
+        # executor's Future.__del__ now and then and prints "Exception ignored ... KeyboardInterrupt".
+        signal.signal(signal.SIGINT, lambda *_: rclpy.try_shutdown())
         self.params = node_util.declare_dataclass(self, BridgeParams)
         p = self.params.link
         key = None
