@@ -529,3 +529,30 @@ def _read_fd(fd) -> bytes:
         return os.read(fd, 4096)
     except (BlockingIOError, OSError):
         return b""
+
+
+def test_udp_link_loss_is_detected_within_the_timeout_and_recovers_when_the_board_returns():
+    board, link = make_pair(link_kw=dict(link_timeout_s=0.3, magnet_adopt_wait_s=0.2))
+    loop = Loop(board, link)
+    port = board.local_port
+    try:
+        loop.link_up()
+        link.set_magnets([0, 0, 0, 1.0, 0, 0, 0, 0], time.monotonic())
+        loop.until(lambda: board.inputs().magnet_duty[3] == 1.0, what="magnet on")
+        board.close()  # the board goes silent (power cycle)
+        loop.board = None
+        t_silent = time.monotonic()
+        loop.until(lambda: not link.status(time.monotonic()).link_up, what="link lost")
+        assert 0.3 <= time.monotonic() - t_silent < 0.45
+        assert any(e.kind == "link" and "lost" in e.text for e in loop.events)
+        # the board comes back on the same port with its outputs reset; the bridge sees the
+        # report (slot 4 off) differ from what the slot manager wants and commands it again
+        board = BoardStandin(f"udpin:127.0.0.1:{port}")
+        loop.board = board
+        loop.link_up()
+        loop.until(lambda: board.inputs().magnet_duty[3] == 1.0, what="slot state restored")
+        loop.until(lambda: link.magnet_states()[3] == SLOT_CONFIRMED, what="ACK of the re-send")
+        assert link.status(time.monotonic()).transport_open
+    finally:
+        board.close()
+        link.close()
