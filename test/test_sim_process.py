@@ -182,9 +182,9 @@ def test_closed_loop_hover_through_ros_in_lockstep_for_10s(peer, procs):
     unmagnetised slot is refused."""
     # a long lockstep timeout: on a loaded machine the sim waits for the controller instead of
     # stepping without it
-    start(procs, peer, "sim", {**HOVERING, "lockstep": True, "publish_state": True,
-                               "clock.publish": True, "gust.torque_std_n_m": 0.005,
-                               "lockstep_timeout_s": 5.0})
+    sim = start(procs, peer, "sim", {**HOVERING, "lockstep": True, "publish_state": True,
+                                     "clock.publish": True, "gust.torque_std_n_m": 0.005,
+                                     "lockstep_timeout_s": 5.0})
     sim_time = {"use_sim_time": True}
     start(procs, peer, "attitude_controller", sim_time)
     start(procs, peer, "actuator_allocator", {"use_sim_time": True})
@@ -211,7 +211,8 @@ def test_closed_loop_hover_through_ros_in_lockstep_for_10s(peer, procs):
     assert len(hover) > 1500                  # 200 Hz truth, few lost on loopback
     alt = np.array([-m.position.z for m in hover])
     tilt = np.degrees(np.array([max(abs(m.roll), abs(m.pitch)) for m in hover]))
-    assert np.all(np.abs(alt - 1.0) < 0.03), f"altitude {alt.min():.3f}..{alt.max():.3f} m"
+    assert np.all(np.abs(alt - 1.0) < 0.03), (
+        f"altitude {alt.min():.3f}..{alt.max():.3f} m; sim log:\n{sim.log()[-3000:]}")
     assert tilt.max() < 0.5, f"tilt up to {tilt.max():.2f} deg"
     assert tilt.max() > 0.005                 # the gusts did act: the loop was working
     assert sim_t(hover[-1]) - sim_t(hover[0]) == pytest.approx(10.0, abs=0.05)

@@ -224,6 +224,11 @@ class SimNode(Node):
                 return
             gated = True
         demand = ActuatorDemand(tuple(msg.rotor_speed), tuple(msg.vane_angle), bool(msg.armed))
+        was_armed = self.sim.armed and not self.sim.holding_initial_hover
+        if was_armed and not msg.armed:
+            self.get_logger().warning(
+                f"t = {self.sim.time():.3f} s: disarmed actuator command (sequence {msg.sequence}) "
+                "while flying: rotors stop")
         if not self.sim.set_demand(demand):
             self.commands_rejected += 1
             self.get_logger().warning(
@@ -278,13 +283,23 @@ class SimNode(Node):
             if self.natnet is not None:
                 self.natnet.poll()
             n = max(1, min(int((target - self.sim.time()) / dt + 0.5), int(0.005 / dt + 0.5)))
+            trips = self.sim.watchdog_trips
             self.sim.advance(n)
+            if self.sim.watchdog_trips != trips:
+                self.get_logger().warning(
+                    f"t = {self.sim.time():.3f} s: no actuator command for "
+                    f"{self.p.board.watchdog_timeout_s:.3f} s: watchdog stopped the rotors")
             self._after_advance()
 
     def _lockstep_step(self) -> None:
         if self.natnet is not None:
             self.natnet.poll()
+        trips = self.sim.watchdog_trips
         self.sim.advance(max(1, int(round(self.p.lockstep_period_s / self.sim.dt_s))))
+        if self.sim.watchdog_trips != trips:
+            self.get_logger().warning(
+                f"t = {self.sim.time():.3f} s: no actuator command for "
+                f"{self.p.board.watchdog_timeout_s:.3f} s: watchdog stopped the rotors")
         self.lockstep_steps += 1
         self._state_stamp_awaited = None
         self._after_advance()
@@ -301,6 +316,10 @@ class SimNode(Node):
         since = self._awaiting_since
         if since is not None and time.monotonic() - since > self.p.lockstep_timeout_s:
             self.lockstep_timeouts += 1
+            self.get_logger().warning(
+                f"lockstep: no command answering t = {self._awaited_stamp} within "
+                f"{self.p.lockstep_timeout_s:.2f} s wall: stepping without it "
+                f"({self.lockstep_timeouts} so far)", throttle_duration_sec=5.0)
             self._lockstep_step()
 
     # --- outputs -----------------------------------------------------------------------------
@@ -346,7 +365,8 @@ class SimNode(Node):
 
     def _publish_frame(self, frame: MocapFrame) -> None:
         stamp = self._stamp(frame.capture_time_s)
-        if frame.tracking_valid:
+        # (conversion and publishing cost CPU in lockstep: skipped while nobody subscribes)
+        if frame.tracking_valid and self.pose_pub.get_subscription_count() > 0:
             p_enu, q_enu = F.ned_frd_to_enu_flu(frame.position_ned, frame.q_ned_frd)
             msg = PoseStamped()
             msg.header.frame_id = "world"
@@ -388,7 +408,8 @@ class SimNode(Node):
         msg.position.x, msg.position.y, msg.position.z = p
         msg.velocity.x, msg.velocity.y, msg.velocity.z = v
         msg.frame_number = self._truth_count
-        self.truth_pub.publish(msg)
+        if self.truth_pub.get_subscription_count() > 0:
+            self.truth_pub.publish(msg)
         if self.p.publish_state:
             self.state_pub.publish(msg)
             self._state_stamp_awaited = max(self._state_stamp_awaited or 0.0, stamp)
