@@ -116,7 +116,10 @@ def test_arm_accepted_with_state_streaming_and_commands_trace_the_state(peer, gr
     try:
         sp_pub.publish(_hover_setpoint())
         _arm(peer, esos)
-        armed = acts.wait_for(lambda m: m.armed and m.rotor_speed[0] > 500.0, 10,
+        # (a stalled state stream on a loaded box can put the controller in FAILSAFE for a while,
+        # whose thrust ramps down: look for a command carrying the setpoint's thrust)
+        armed = acts.wait_for(lambda m: m.armed and m.rotor_speed[0] > 500.0
+                              and abs(m.thrust_requested - 15.6) < 1e-9, 10,
                               "armed command at hover speed")
         assert armed.thrust_achieved == pytest.approx(15.6, rel=1e-6)
         sent = {(s.sec, s.nanosec) for s in list(stream.stamps)}
