@@ -288,15 +288,16 @@ def main() -> int:
         L, G = r["latency_ms"], r["gap_ms"]
         ok_l = L["p99"] <= 2.0
         ok_g = G["p99"] <= r["period_ms"] + 0.5
-        rows.append([f"pipeline {r['variant']} ctl {int(r['control_rate_hz'])} Hz mocap "
-                     f"{int(r['mocap_rate_hz'])} Hz",
-                     f"latency p50/p99/max {L['p50']:.2f}/{L['p99']:.2f}/{L['max']:.2f} ms; "
-                     f"gap p50/p99/max {G['p50']:.2f}/{G['p99']:.2f}/{G['max']:.2f} ms; "
-                     f"hops p50 ingest {r['ingest_ms']['p50']:.2f}, ctl+alloc "
-                     f"{r['control_alloc_ms']['p50']:.2f}, bridge {r['bridge_udp_ms']['p50']:.2f} ms",
-                     f"p99 <= 2 ms; gap p99 <= {r['period_ms'] + 0.5:.1f} ms",
-                     ("PASS" if ok_l else "FAIL") + "/" + ("PASS" if ok_g else "FAIL")])
-    print(json.dumps({"bench": "pipeline", "header": ["benchmark", "result", "goal", "latency/gap"],
+        rows.append([r["variant"], f"{int(r['control_rate_hz'])} / {int(r['mocap_rate_hz'])}",
+                     f"{L['p50']:.2f} / {L['p99']:.2f} / {L['max']:.2f}",
+                     f"{G['p50']:.2f} / {G['p99']:.2f} / {G['max']:.2f} (period {r['period_ms']:.1f})",
+                     f"{r['ingest_ms']['p50']:.2f} / {r['control_alloc_ms']['p50']:.2f} / "
+                     f"{r['bridge_udp_ms']['p50']:.2f}",
+                     ("PASS" if ok_l else "FAIL") + " / " + ("PASS" if ok_g else "FAIL")])
+    print(json.dumps({"bench": "pipeline", "header": [
+        "variant", "control / mocap Hz", "latency p50 / p99 / max (ms)",
+        "actuator frame gap p50 / p99 / max (ms)", "hops p50: ingest / ctl+alloc / bridge (ms)",
+        "goal latency p99 <= 2 ms / gap p99 <= period + 0.5 ms"],
                       "rows": rows, "load": [load0, load1]}))
     return 0
 
