@@ -9,11 +9,13 @@ from __future__ import annotations
 import array
 import signal
 import sys
+import threading
 from typing import Any, Callable, Mapping, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
 
 from .core import params as P
@@ -76,30 +78,65 @@ def on_dataclass_change(node: Node, cls: type[T], prefix: str,
     node.add_on_set_parameters_callback(callback)
 
 
-def run(node_factory: Callable[[], Node], executor_factory: Callable[[], Any] | None = None,
-        args: list[str] | None = None) -> int:
-    """The boilerplate main(): init, build the node, spin, clean shutdown on Ctrl-C / SIGTERM.
+class RobustExecutor(SingleThreadedExecutor):
+    """A single-threaded executor whose spin survives a failed message take and stops on a flag.
+
+    rclpy turns a message it cannot convert (or a signal landing inside the conversion) into a
+    RuntimeError raised out of spin_once, which would kill the node. Here: during shutdown the spin
+    ends cleanly; otherwise the message is dropped, counted and logged and the node keeps running.
+    ``stop`` (set by :func:`run_nodes`' signal handler) ends the spin between callbacks.
+    """
+
+    def __init__(self, stop: threading.Event | None = None) -> None:
+        super().__init__()
+        self.take_failures = 0
+        self.stop = stop or threading.Event()
+
+    def spin(self) -> None:
+        while self.context.ok() and not self.stop.is_set():
+            try:
+                self.spin_once(timeout_sec=0.05)
+            except RuntimeError as exc:
+                if not self.context.ok() or self.stop.is_set():
+                    break
+                self.take_failures += 1
+                for node in self.get_nodes():
+                    node.get_logger().error(f"dropped an input rclpy could not take: {exc}",
+                                            throttle_duration_sec=2.0)
+
+
+def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """The main() of every node: init, build the node, spin, clean shutdown on Ctrl-C / SIGTERM.
 
     A bad parameter at start-up (ParameterError) prints the message and exits with status 2.
     """
-    return run_nodes([node_factory], executor_factory, args)
+    return run_nodes([node_factory], args)
 
 
-def run_nodes(node_factories: list[Callable[[], Node]],
-              executor_factory: Callable[[], Any] | None = None,
-              args: list[str] | None = None) -> int:
-    """Several nodes in one process under one executor (as a component container hosts them)."""
-    rclpy.init(args=args if args is not None else sys.argv)
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
+def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None = None) -> int:
+    """Several nodes in one process under one executor (as a component container hosts them).
+
+    rclpy's own signal handling is off: its handler shuts the context down from another thread
+    while the main thread may be inside a publish or take (seen as SIGSEGV, "Unable to convert
+    call argument" or "Exception ignored ... KeyboardInterrupt" exits on SIGINT under load). Here
+    SIGINT and SIGTERM only set a flag; the executor returns between callbacks, then the nodes are
+    closed (``close()`` if they have one) and rclpy is shut down in order. A node may install its
+    own handler (the recorder does, to finish its file first) as long as it ends the spin.
+    """
+    rclpy.init(args=args if args is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     nodes: list[Node] = []
     code = 0
+    executor = RobustExecutor(stop)
     try:
         for factory in node_factories:
             nodes.append(factory())
-        executor = executor_factory() if executor_factory else SingleThreadedExecutor()
-        for node in nodes:
-            executor.add_node(node)
-        executor.spin()
+            executor.add_node(nodes[-1])
+        if not stop.is_set():
+            executor.spin()
     except P.ParameterError as exc:
         print(f"[ERROR] bad parameter: {exc}", file=sys.stderr)
         code = 2
@@ -110,7 +147,9 @@ def run_nodes(node_factories: list[Callable[[], Node]],
             close = getattr(node, "close", None)
             if callable(close):
                 close()
+            executor.remove_node(node)
             node.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
     return code
 

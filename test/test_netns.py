@@ -23,7 +23,7 @@ import pytest
 
 from ductopus_interfaces.msg import EsoState
 from ductopus_ros import names
-from harness import CONFIG, ROOT, NodeProcess
+from harness import CONFIG, NodeProcess
 
 HERE = Path(__file__).resolve().parent
 

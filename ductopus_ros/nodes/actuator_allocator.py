@@ -26,7 +26,6 @@ from ductopus_interfaces.msg import ActuatorCommand, EsoState
 
 from .. import names, node_util
 from ..core.allocation import AllocationResult, Allocator, AllocatorConfig
-from .attitude_controller import run_robust
 
 OK, WARN, ERROR = 0, 1, 2
 FLYING_MODES = (EsoState.MODE_ARMED, EsoState.MODE_FAILSAFE)
@@ -163,7 +162,7 @@ class ActuatorAllocatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_robust(ActuatorAllocatorNode, args=args)
+    return node_util.run(ActuatorAllocatorNode, args=args)
 
 
 if __name__ == "__main__":

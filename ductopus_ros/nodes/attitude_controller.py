@@ -23,20 +23,14 @@ from __future__ import annotations
 import array
 import gc
 import math
-import signal
-import sys
 import threading
 import time
-from typing import Callable
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
@@ -51,71 +45,6 @@ from ..core.controller import (
 
 OK, WARN, ERROR = 0, 1, 2
 BODY_FRAME = "frd"
-
-
-class RobustExecutor(SingleThreadedExecutor):
-    """A single-threaded executor whose spin survives a failed message take and stops on a flag.
-
-    rclpy turns a message it cannot convert (or a signal landing inside the conversion) into a
-    RuntimeError raised out of spin_once, which would kill the node. Here: during shutdown the spin
-    ends cleanly; otherwise the message is dropped, counted and logged and the node keeps running.
-    ``stop`` (set by :func:`run_robust`'s signal handler) ends the spin between callbacks.
-    """
-
-    def __init__(self, stop: threading.Event | None = None) -> None:
-        super().__init__()
-        self.take_failures = 0
-        self.stop = stop or threading.Event()
-
-    def spin(self) -> None:
-        while self.context.ok() and not self.stop.is_set():
-            try:
-                self.spin_once(timeout_sec=0.05)
-            except RuntimeError as exc:
-                if not self.context.ok() or self.stop.is_set():
-                    break
-                self.take_failures += 1
-                for node in self.get_nodes():
-                    node.get_logger().error(f"dropped an input rclpy could not take: {exc}",
-                                            throttle_duration_sec=2.0)
-
-
-def run_robust(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """main() for nodes that publish from callbacks at a high rate.
-
-    Like node_util.run, but rclpy's own signal handling is off: its handler shuts the context
-    down from another thread while the main thread may be inside a publish or take (seen as
-    SIGSEGV / "Unable to convert call argument" exits on SIGINT under load). Here SIGINT/SIGTERM
-    only set a flag; the executor returns between callbacks, then the node is closed and rclpy
-    shut down in order. A bad parameter at start-up exits with status 2.
-    """
-    rclpy.init(args=args if args is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    node = None
-    code = 0
-    executor = RobustExecutor(stop)
-    try:
-        node = node_factory()
-        executor.add_node(node)
-        executor.spin()
-    except P.ParameterError as exc:
-        print(f"[ERROR] bad parameter: {exc}", file=sys.stderr)
-        code = 2
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if callable(close):
-                close()
-            executor.remove_node(node)
-            node.destroy_node()
-        executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown()
-    return code
 
 
 def _plain(value):
@@ -459,7 +388,7 @@ class AttitudeControllerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run_robust(AttitudeControllerNode, args=args)
+    return node_util.run(AttitudeControllerNode, args=args)
 
 
 if __name__ == "__main__":
