@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import pytest
@@ -42,29 +41,31 @@ def short_paper_flight(path: Path) -> Path:
     stage2 = steps[i_stage2:i_stage2 + 5]       # stage, slot_set, attach, refusal, doublet
     assert [next(iter(s)) for s in stage2] == ["stage", "slot_set", "attach", "expect_refusal",
                                                "doublet"]
-    short = steps[:i_doublet + 1] + [{"hover": {"duration_s": 1.0}}] + stage2 + [
+    # settle 2 s after the doublet before the load arrives, as the full scenario's hovers do
+    short = steps[:i_doublet + 1] + [{"hover": {"duration_s": 2.0}}] + stage2 + [
         {"hover": {"duration_s": 1.0}}, {"land": {"duration_s": 2.0}}, {"disarm": {}},
         {"release": {"slot": "all"}}]
-    for s in short:   # shorter holds, same manoeuvres
+    for s in short[:i_doublet + 1]:   # shorter holds before the doublet, same manoeuvres
         body = next(iter(s.values())) if isinstance(s, dict) else None
         if isinstance(body, dict) and "duration_s" in body and next(iter(s)) in ("hover", "wait"):
             body["duration_s"] = min(body["duration_s"], 1.0)
-        if isinstance(body, dict) and "settle_s" in body:
-            body["settle_s"] = 2.5
+    stage2[2]["attach"]["settle_s"] = 2.5
     doc["scenario"]["name"] = "paper_flight_short"
     doc["scenario"]["steps"] = short
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     sc = S.load(path)   # still a valid scenario
-    assert sc.duration_s < 20.0 and len(sc.attaches()) == 1
+    assert sc.duration_s < 22.0 and len(sc.attaches()) == 1
     return path
 
 
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    # on an overloaded shared machine the 25 ms stale-state limits are widened (see demo_graph)
-    load = os.getloadavg()[0] / (os.cpu_count() or 1)
-    g = Graph(GraphOptions(out_dir=out, extra_params=overload_params(load)))
+    # The suite runs next to other process tests on small shared machines: the 25 ms stale-state
+    # limits are always widened here (to 30 frames, demo_graph.overload_params) so that a process
+    # waiting for a CPU does not end the flight in FAILSAFE; the failsafe timing itself is
+    # tested by the controller's and mocap_ingest's own process tests.
+    g = Graph(GraphOptions(out_dir=out, extra_params=overload_params(float("inf"), stale_frames=30)))
     g.start(settle_s=1.0)
     yield g
     for p in g.procs:

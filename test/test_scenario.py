@@ -280,5 +280,5 @@ def test_demo_graph_overrides_win_over_node_specific_files(tmp_path):
     board = sim_params["/**/sim"]["ros__parameters"]["board"]
     assert board == {"mode": "mavlink", "connection": f"udpin:127.0.0.1:{g.ports['mavlink']}"}
     assert len(set(g.ports.values())) == 3
-    assert overload_params(1.0) == {}
+    assert overload_params(0.5) == {}
     assert overload_params(5.0)["attitude_controller"]["failsafe.stale_frames"] == 12

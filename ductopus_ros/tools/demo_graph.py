@@ -153,21 +153,23 @@ class GraphOptions:
     other_nice: int = -5
 
 
-def overload_params(load_per_core: float, threshold: float = 2.0) -> dict[str, dict[str, Any]]:
+def overload_params(load_per_core: float, threshold: float = 1.0,
+                    stale_frames: int = 12) -> dict[str, dict[str, Any]]:
     """Parameter changes for a machine so loaded that processes wait > 25 ms for a CPU.
 
     The controller's failsafe (no fresh state for 3 mocap frames = 25 ms) is right for a flight
     computer, but on a shared machine at several runnable processes per core a simulated flight
     would end in FAILSAFE because of the scheduler, not the vehicle. Above ``threshold`` runnable
-    processes per core the stale limits (controller failsafe, mocap_ingest's stale flag) are raised
+    processes per core (before the demo starts its own) the stale limits (controller failsafe, mocap_ingest's stale flag) are raised
     to 12 frames (100 ms at 120 Hz) and the allocator's wrench watchdog to 150 ms; the caller
     says so and records it.
     """
     if load_per_core <= threshold:
         return {}
-    return {"attitude_controller": {"failsafe.stale_frames": 12},
-            "mocap_ingest": {"health.stale_frames": 12},
-            "actuator_allocator": {"wrench_timeout_s": 0.15}}
+    return {"attitude_controller": {"failsafe.stale_frames": stale_frames},
+            "mocap_ingest": {"health.stale_frames": stale_frames},
+            "actuator_allocator": {"wrench_timeout_s": max(0.15, stale_frames / 80.0)},
+            "sim": {"board.watchdog_timeout_s": max(0.2, stale_frames / 60.0)}}
 
 
 class Graph:
