@@ -12,7 +12,6 @@ separate-process graph. ``--ros-args`` apply to every node (use node-specific pa
 from __future__ import annotations
 
 import importlib
-import signal
 import sys
 from typing import Sequence
 
@@ -26,10 +25,7 @@ NODE_CLASSES = {
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-
-    from ..nodes.attitude_controller import RobustExecutor
+    from ..node_util import run_nodes
 
     args = list(sys.argv if argv is None else argv)
     split = args.index("--") if "--" in args else len(args)
@@ -39,29 +35,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"[composed] give node names from {', '.join(NODE_CLASSES)}; unknown: {unknown}",
               file=sys.stderr)
         return 2
-    rclpy.init(args=[args[0], *args[split + 1:]])
-    signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
-    nodes = []
-    # One single-threaded executor for all of them: the controller keeps its own control thread
-    # and mocap_ingest its socket thread; more executor threads only fight over the one GIL.
-    executor = RobustExecutor()
-    try:
-        for name in wanted:
-            module, cls = NODE_CLASSES[name]
-            node = getattr(importlib.import_module(module), cls)()
-            nodes.append(node)
-            executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for node in reversed(nodes):
-            close = getattr(node, "close", None)
-            if callable(close):
-                close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    factories = [getattr(importlib.import_module(NODE_CLASSES[n][0]), NODE_CLASSES[n][1])
+                 for n in wanted]
+    # node_util.run_nodes: one single-threaded (robust) executor for all of them; the controller
+    # keeps its own control thread and mocap_ingest its socket thread; more executor threads only
+    # fight over the one GIL (a multi-threaded executor measured p99 110-340 ms here).
+    return run_nodes(factories, [args[0], *args[split + 1:]])
 
 
 if __name__ == "__main__":
