@@ -375,7 +375,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     say = lambda s: print(f"[demo] {s}", flush=True)  # noqa: E731
     load = os.getloadavg()[0] / (os.cpu_count() or 1)
-    extra = overload_params(load)
+    extra = overload_params(load, stale_frames=12 if load <= 4.0 else 30)
     if extra:
         say(f"WARNING: this machine is overloaded ({load:.1f} runnable processes per core): "
             f"the controller's stale-state failsafe is relaxed for this simulated run: {extra}")
