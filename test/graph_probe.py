@@ -8,6 +8,7 @@ over stdin/stdout. Each command prints one JSON line:
   arm TIMEOUT                   -> {"ok": bool, "message": str}  control/arm (SetBool true)
   wait_mode MODE TIMEOUT        -> {"ok": bool, "t": s, "mode": m}  control/eso reports MODE
   count TOPIC_KIND              -> {"ok": true, "count": n}  messages seen so far (state | eso)
+  watch SECONDS                 -> {"ok": true, "state_hz": f, "eso_hz": f}  rates over a window
   quit
 
 Run as ``python graph_probe.py [namespace]``; DDS settings come from the environment.
@@ -93,6 +94,13 @@ def main() -> int:
                 time.sleep(0.002)
             with lock:
                 reply(ok=seen["mode"] == mode, t=time.monotonic() - t0, mode=seen["mode"])
+        elif cmd == "watch":
+            with lock:
+                n0 = (seen["state"], seen["eso"])
+            time.sleep(float(args[0]))
+            with lock:
+                dt = time.monotonic() - t0
+                reply(ok=True, state_hz=(seen["state"] - n0[0]) / dt, eso_hz=(seen["eso"] - n0[1]) / dt)
         elif cmd == "count":
             with lock:
                 reply(ok=True, count=seen[args[0]])

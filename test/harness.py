@@ -51,7 +51,8 @@ class NodeProcess:
         """``prefix`` runs the executable under another command, e.g. ``ip netns exec NS env K=V``."""
         self.exe = exe
         self.node_name = name or exe
-        self.namespace = namespace
+        # `__ns` remaps must be absolute
+        self.namespace = None if not namespace else "/" + namespace.lstrip("/")
         path = LIB / exe
         if not path.is_file():
             raise FileNotFoundError(f"{path} is not installed; run scripts/setup")
@@ -62,8 +63,8 @@ class NodeProcess:
             cmd.append("--ros-args")
             if name:
                 cmd += ["-r", f"__node:={name}"]
-            if namespace:
-                cmd += ["-r", f"__ns:={namespace}"]
+            if self.namespace:
+                cmd += ["-r", f"__ns:={self.namespace}"]
             files = ([VEHICLE_PARAMS] if vehicle_params else []) + list(params_files)
             for f in files:
                 cmd += ["--params-file", str(f)]

@@ -34,11 +34,11 @@ def test_two_namespaced_vehicles_in_one_sim_do_not_cross_talk(peer, procs, tmp_p
         f"/{ns}/sim": {"ros__parameters": {"initial": {"hovering": True, "altitude_m": 1.0,
                                                           "east_m": 2.0 * i}}}
         for i, ns in enumerate(VEHICLES)}))
-    procs.append(NodeProcess("sim", args=["--vehicles", *VEHICLES],
+    procs.append(NodeProcess("sim", args=["--vehicles", *VEHICLES], log_dir=tmp_path,
                              params_files=[CONFIG / "sim.yaml", sim_params]).start())
     for ns in VEHICLES:
         procs += [
-            NodeProcess("mocap_ingest", namespace=ns, params_files=[CONFIG / "mocap_ingest.yaml"],
+            NodeProcess("mocap_ingest", namespace=ns, log_dir=tmp_path, params_files=[CONFIG / "mocap_ingest.yaml"],
                         params={"source": "topic"}).start(),
             NodeProcess("attitude_controller", namespace=ns,
                         params_files=[CONFIG / "attitude_controller.yaml"]).start(),
@@ -47,6 +47,8 @@ def test_two_namespaced_vehicles_in_one_sim_do_not_cross_talk(peer, procs, tmp_p
             NodeProcess("slot_manager", namespace=ns, params_files=[CONFIG / "slot_manager.yaml"],
                         params={"state_file": str(tmp_path / f"{ns}-slots.json")}).start(),
         ]
+    for n in procs[1:]:
+        n.wait_discoverable(peer, 40.0)
     state = {ns: peer.collect(AttitudeState, topic(ns, names.STATE), names.QOS_STREAM) for ns in VEHICLES}
     eso = {ns: peer.collect(EsoState, topic(ns, names.ESO), names.QOS_STREAM) for ns in VEHICLES}
     act = {ns: peer.collect(ActuatorCommand, topic(ns, names.ACTUATORS), names.QOS_STREAM) for ns in VEHICLES}

@@ -99,25 +99,25 @@ def test_ground_vehicle_split_over_veth_and_link_cut_triggers_then_clears_failsa
     # Inside our own namespaces the ports are private, so the real defaults can be used.
     mav_port = 14560
     vehicle = [
-        NodeProcess("sim", prefix=on_vehicle, params_files=[CONFIG / "sim.yaml"], params={
+        NodeProcess("sim", prefix=on_vehicle, log_dir=tmp_path, params_files=[CONFIG / "sim.yaml"], params={
             "initial.hovering": True, "initial.altitude_m": 1.0,
             "board.mode": "mavlink", "board.connection": f"udpin:127.0.0.1:{mav_port}",
             "natnet.enabled": True, "natnet.bind_address": veh_addr,
             "natnet.command_port": 1510, "natnet.data_port": 1511}),
-        NodeProcess("mavlink_bridge", prefix=on_vehicle, params_files=[CONFIG / "mavlink_bridge.yaml"],
+        NodeProcess("mavlink_bridge", prefix=on_vehicle, log_dir=tmp_path, params_files=[CONFIG / "mavlink_bridge.yaml"],
                     params={"link.connection": f"udpout:127.0.0.1:{mav_port}"}),
-        NodeProcess("attitude_controller", prefix=on_vehicle,
+        NodeProcess("attitude_controller", prefix=on_vehicle, log_dir=tmp_path,
                     params_files=[CONFIG / "attitude_controller.yaml"]),
-        NodeProcess("actuator_allocator", prefix=on_vehicle,
+        NodeProcess("actuator_allocator", prefix=on_vehicle, log_dir=tmp_path,
                     params_files=[CONFIG / "actuator_allocator.yaml"]),
     ]
     bag = tmp_path / "ground_bag"
     ground = [
-        NodeProcess("mocap_ingest", prefix=on_ground, params_files=[CONFIG / "mocap_ingest.yaml"], params={
+        NodeProcess("mocap_ingest", prefix=on_ground, log_dir=tmp_path, params_files=[CONFIG / "mocap_ingest.yaml"], params={
             "source": "natnet", "natnet.server_address": veh_addr, "natnet.command_port": 1510,
             "natnet.local_interface": gnd_addr}),
-        NodeProcess("slot_manager", prefix=on_ground, params_files=[CONFIG / "slot_manager.yaml"]),
-        NodeProcess("bag_record", prefix=on_ground, vehicle_params=False,
+        NodeProcess("slot_manager", prefix=on_ground, log_dir=tmp_path, params_files=[CONFIG / "slot_manager.yaml"]),
+        NodeProcess("bag_record", prefix=on_ground, vehicle_params=False, log_dir=tmp_path,
                     args=["-o", str(bag), names.STATE, names.ESO, names.ACTUATORS]),
     ]
     started = []
@@ -133,6 +133,9 @@ def test_ground_vehicle_split_over_veth_and_link_cut_triggers_then_clears_failsa
         r = probe.ask("arm 10")
         assert r["ok"], f"arm refused across the link: {r}"
         assert probe.ask(f"wait_mode {EsoState.MODE_ARMED} 5")["ok"]
+        # steady streaming: 120 Hz state across the link from the ground, the controller on board
+        rates = probe.ask("watch 2.0")
+        assert rates["state_hz"] > 60 and rates["eso_hz"] > 50, rates
 
         ip("-n", veh_ns, "link", "set", veh_dev, "down")          # cut the ground/vehicle link
         r = probe.ask(f"wait_mode {EsoState.MODE_FAILSAFE} 5")
@@ -156,5 +159,6 @@ def test_ground_vehicle_split_over_veth_and_link_cut_triggers_then_clears_failsa
     from rosbags.highlevel import AnyReader
     with AnyReader([bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-    assert counts.get("/" + names.ESO, 0) > 50, counts
-    assert counts.get("/" + names.STATE, 0) > 50, counts
+    # 2 s of steady flight at least, less what the recorder needs to discover each topic
+    assert counts.get("/" + names.ESO, 0) > 100, counts
+    assert counts.get("/" + names.STATE, 0) > 60, counts

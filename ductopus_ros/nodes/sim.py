@@ -18,7 +18,9 @@ The same attitude_controller / actuator_allocator / slot_manager run against it 
 """
 from __future__ import annotations
 
+import argparse
 import math
+import sys
 import time
 from typing import Any
 
@@ -27,6 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
+from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
@@ -42,7 +45,7 @@ from ..core.mocap_emulator import MocapFrame
 from ..core.payloads import MAGNETISED_DUTY
 from ..core.simulator import ActuatorDemand, SimConfig, SimNodeParams, Simulator
 from ..node_util import declare_dataclass, declare_vehicle, diagnostic_status, publish_diagnostics
-from ..node_util import read_dataclass, run
+from ..node_util import read_dataclass, run, run_nodes
 
 _OK, _WARN = 0, 1
 #: Node parameters applied at once; every other node parameter needs a restart.
@@ -62,8 +65,11 @@ def _from_time(msg: TimeMsg) -> float:
 
 
 class SimNode(Node):
-    def __init__(self) -> None:
-        super().__init__("sim")
+    def __init__(self, namespace: str | None = None) -> None:
+        if namespace:
+            super().__init__("sim", namespace=namespace)
+        else:
+            super().__init__("sim")
         self.vehicle = declare_vehicle(self)
         self.cfg: SimConfig = declare_dataclass(self, SimConfig)
         self.p: SimNodeParams = declare_dataclass(self, SimNodeParams)
@@ -276,6 +282,11 @@ class SimNode(Node):
             self.pacing_resets += 1
             self._wall_start = time.monotonic()
             self._sim_start = self.sim.time()
+            if not self.p.clock.publish:
+                # stamps are wall time at start + simulated time: move the origin by the dropped
+                # debt so they keep matching the wall clock (mocap_ingest drops samples whose
+                # capture stamp is older than health.max_age_s)
+                self._origin_s = time.time() - self.sim.time()
             target = self.sim.time() + self.sim.dt_s
         dt = self.sim.dt_s
         while self.sim.time() + 0.5 * dt < target:
@@ -535,7 +546,24 @@ class SimNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run(SimNode, args=args)
+    """``sim [--vehicles NS [NS ...]] [--ros-args ...]``.
+
+    With ``--vehicles`` one process simulates several vehicles, each a sim node of its own in the
+    namespace NS (relative names sit under the process namespace), sharing one executor. Give each
+    vehicle its own values with node-specific entries in a parameter file (``/ductopus2/sim:``),
+    e.g. its start position and its NatNet ports. Do not combine with a ``__ns`` remap, which
+    would put every vehicle in the same namespace.
+    """
+    argv = list(sys.argv if args is None else args)
+    parser = argparse.ArgumentParser(prog="sim", description="Ductopus physics stand-in")
+    parser.add_argument("--vehicles", nargs="+", default=[], metavar="NS",
+                        help="simulate one vehicle per namespace in this process")
+    opts = parser.parse_args(remove_ros_args(argv)[1:])
+    if not opts.vehicles:
+        return run(SimNode, args=argv)
+    if len(set(opts.vehicles)) != len(opts.vehicles):
+        parser.error(f"--vehicles: each namespace once, got {opts.vehicles}")
+    return run_nodes([lambda ns=ns: SimNode(namespace=ns) for ns in opts.vehicles], args=argv)
 
 
 if __name__ == "__main__":
