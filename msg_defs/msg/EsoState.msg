@@ -19,7 +19,7 @@ float64[3] z3               # rad/s^2, ESO estimate of the total disturbance f
 float64[3] u0               # rad/s^2, control law output k_p (r - z1) - k_d z2
 float64[3] u                # N m, torque demand (u0 - z3) / b0
 float64[3] b0               # 1/(kg m^2), control gain estimate per axis
-float64[3] disturbance_torque  # N m, external torque estimate -z3 / b0 (load torque, sign as a body torque)
+float64[3] disturbance_torque  # N m, external torque estimate z3 / b0 (load torque, as a body FRD torque)
 bool altitude_active        # altitude hold outer loop running
 float64 altitude_disturbance   # m/s^2, altitude ESO total disturbance (NaN when inactive)
 float64 estimated_mass      # kg, total mass implied by the altitude ESO (NaN when inactive)
