@@ -14,6 +14,7 @@ from typing import Any, Callable, Mapping, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
@@ -95,7 +96,7 @@ class RobustExecutor(SingleThreadedExecutor):
     def spin(self) -> None:
         while self.context.ok() and not self.stop.is_set():
             try:
-                self.spin_once(timeout_sec=0.05)
+                self.spin_once()
             except RuntimeError as exc:
                 if not self.context.ok() or self.stop.is_set():
                     break
@@ -105,15 +106,17 @@ class RobustExecutor(SingleThreadedExecutor):
                                             throttle_duration_sec=2.0)
 
 
-def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+def run(node_factory: Callable[[], Node], args: list[str] | None = None,
+        wake_period_s: float | None = 0.05) -> int:
     """The main() of every node: init, build the node, spin, clean shutdown on Ctrl-C / SIGTERM.
 
     A bad parameter at start-up (ParameterError) prints the message and exits with status 2.
     """
-    return run_nodes([node_factory], args)
+    return run_nodes([node_factory], args, wake_period_s)
 
 
-def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None = None) -> int:
+def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None = None,
+              wake_period_s: float | None = 0.05) -> int:
     """Several nodes in one process under one executor (as a component container hosts them).
 
     rclpy's own signal handling is off: its handler shuts the context down from another thread
@@ -135,6 +138,13 @@ def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None =
         for factory in node_factories:
             nodes.append(factory())
             executor.add_node(nodes[-1])
+        # The executor blocks in rcl_wait, where Python cannot run the signal handler: a steady
+        # no-op timer (20 Hz) wakes it so that Ctrl-C ends the spin promptly, also when simulated
+        # time stands still. A node with steady timers of its own may pass None (the sim does:
+        # extra wake-ups were seen to stall its lockstep, which we did not get to the bottom of).
+        if wake_period_s:
+            nodes[0].create_timer(wake_period_s, lambda: None,
+                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
         if not stop.is_set():
             executor.spin()
     except P.ParameterError as exc:
