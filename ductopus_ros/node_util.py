@@ -14,7 +14,6 @@ from typing import Any, Callable, Mapping, TypeVar
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
@@ -96,7 +95,7 @@ class RobustExecutor(SingleThreadedExecutor):
     def spin(self) -> None:
         while self.context.ok() and not self.stop.is_set():
             try:
-                self.spin_once()
+                self.spin_once(timeout_sec=0.05)
             except RuntimeError as exc:
                 if not self.context.ok() or self.stop.is_set():
                     break
@@ -107,46 +106,45 @@ class RobustExecutor(SingleThreadedExecutor):
 
 
 def run(node_factory: Callable[[], Node], args: list[str] | None = None,
-        wake_period_s: float | None = 0.05) -> int:
+        robust: bool = False) -> int:
     """The main() of every node: init, build the node, spin, clean shutdown on Ctrl-C / SIGTERM.
 
     A bad parameter at start-up (ParameterError) prints the message and exits with status 2.
     """
-    return run_nodes([node_factory], args, wake_period_s)
+    return run_nodes([node_factory], args, robust)
 
 
 def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None = None,
-              wake_period_s: float | None = 0.05) -> int:
+              robust: bool = False) -> int:
     """Several nodes in one process under one executor (as a component container hosts them).
 
-    rclpy's own signal handling is off: its handler shuts the context down from another thread
-    while the main thread may be inside a publish or take (seen as SIGSEGV, "Unable to convert
-    call argument" or "Exception ignored ... KeyboardInterrupt" exits on SIGINT under load). Here
-    SIGINT and SIGTERM only set a flag; the executor returns between callbacks, then the nodes are
-    closed (``close()`` if they have one) and rclpy is shut down in order. A node may install its
-    own handler (the recorder does, to finish its file first) as long as it ends the spin.
+    ``robust`` (the control nodes, which publish from callbacks at 200-500 Hz): rclpy's own signal
+    handling is off, because its handler shuts the context down from another thread while the
+    main thread may be inside a publish or take (seen as SIGSEGV or "Unable to convert call
+    argument" exits on SIGINT under load); SIGINT/SIGTERM only set a flag and the
+    :class:`RobustExecutor` returns between callbacks. Otherwise rclpy's standard handling is
+    used (SIGINT raises KeyboardInterrupt out of spin; SIGTERM shuts the context down).
     """
-    rclpy.init(args=args if args is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if robust:
+        rclpy.init(args=args if args is not None else sys.argv,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    else:
+        rclpy.init(args=args if args is not None else sys.argv)
+        signal.signal(signal.SIGTERM, lambda *_: rclpy.try_shutdown())
     nodes: list[Node] = []
     code = 0
-    executor = RobustExecutor(stop)
+    executor = RobustExecutor(stop) if robust else None
     try:
         for factory in node_factories:
             nodes.append(factory())
-            executor.add_node(nodes[-1])
-        # The executor blocks in rcl_wait, where Python cannot run the signal handler: a steady
-        # no-op timer (20 Hz) wakes it so that Ctrl-C ends the spin promptly, also when simulated
-        # time stands still. A node with steady timers of its own may pass None (the sim does:
-        # extra wake-ups were seen to stall its lockstep, which we did not get to the bottom of).
-        if wake_period_s:
-            nodes[0].create_timer(wake_period_s, lambda: None,
-                                  clock=Clock(clock_type=ClockType.STEADY_TIME))
-        if not stop.is_set():
-            executor.spin()
+        if executor is None:
+            executor = SingleThreadedExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        executor.spin()
     except P.ParameterError as exc:
         print(f"[ERROR] bad parameter: {exc}", file=sys.stderr)
         code = 2
@@ -157,9 +155,11 @@ def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None =
             close = getattr(node, "close", None)
             if callable(close):
                 close()
-            executor.remove_node(node)
+            if executor is not None:
+                executor.remove_node(node)
             node.destroy_node()
-        executor.shutdown(timeout_sec=1.0)
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
     return code
 

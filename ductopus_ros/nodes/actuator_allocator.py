@@ -162,7 +162,7 @@ class ActuatorAllocatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return node_util.run(ActuatorAllocatorNode, args=args)
+    return node_util.run(ActuatorAllocatorNode, args=args, robust=True)
 
 
 if __name__ == "__main__":

@@ -388,7 +388,7 @@ class AttitudeControllerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return node_util.run(AttitudeControllerNode, args=args)
+    return node_util.run(AttitudeControllerNode, args=args, robust=True)
 
 
 if __name__ == "__main__":

@@ -560,11 +560,10 @@ def main(args: list[str] | None = None) -> int:
                         help="simulate one vehicle per namespace in this process")
     opts = parser.parse_args(remove_ros_args(argv)[1:])
     if not opts.vehicles:
-        return run(SimNode, args=argv, wake_period_s=None)   # its 1 s diagnostics timer wakes it
+        return run(SimNode, args=argv)
     if len(set(opts.vehicles)) != len(opts.vehicles):
         parser.error(f"--vehicles: each namespace once, got {opts.vehicles}")
-    return run_nodes([lambda ns=ns: SimNode(namespace=ns) for ns in opts.vehicles], args=argv,
-                     wake_period_s=None)
+    return run_nodes([lambda ns=ns: SimNode(namespace=ns) for ns in opts.vehicles], args=argv)
 
 
 if __name__ == "__main__":
