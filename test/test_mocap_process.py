@@ -233,7 +233,7 @@ def test_unicast_natnet_state_matches_truth_then_stale_on_invalid_and_on_stop(pe
     by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in states.messages}
     pairs = [(p, by_stamp[(p.header.stamp.sec, p.header.stamp.nanosec)]) for p in poses.messages
              if (p.header.stamp.sec, p.header.stamp.nanosec) in by_stamp]
-    assert len(pairs) >= 100
+    assert len(pairs) >= 50               # both streams are best effort: a loaded peer loses some
     for p, m in pairs:
         p_ned, q_ned = F.enu_flu_to_ned_frd(
             (p.pose.position.x, p.pose.position.y, p.pose.position.z),

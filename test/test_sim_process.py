@@ -253,7 +253,9 @@ def test_sim_as_mavlink_flight_board_flies_and_switches_magnets_for_the_bridge(p
     eso = EsoState()
     eso.mode = EsoState.MODE_DISARMED
     wait_until(lambda: eso_pub.get_subscription_count() > 0, 10, what="bridge subscribed")
-    for _ in range(10):                    # the bridge arms the board on DISARMED -> ARMED
+    # the bridge arms the board on DISARMED -> ARMED: it must see DISARMED first (best effort,
+    # the first messages after matching can be lost on a loaded machine)
+    for _ in range(50):
         eso_pub.publish(eso)
         time.sleep(0.02)                   # publish pacing, not a wait for a condition
     eso.mode = EsoState.MODE_ARMED

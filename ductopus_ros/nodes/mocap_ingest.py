@@ -21,6 +21,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 
 from ductopus_interfaces.msg import AttitudeState
@@ -202,8 +203,8 @@ class MocapIngest(Node):
             try:
                 self._natnet_step()
             except Exception as exc:  # never let the receive thread die: report and go on
-                if self._stop.is_set():
-                    return
+                if self._stop.is_set() or not self.context.ok():
+                    return    # shutting down (Ctrl-C shuts the context down before close())
                 self.get_logger().error(f"NatNet receive step failed: {exc!r}",
                                         throttle_duration_sec=5.0)
                 self._stop.wait(0.01)
@@ -293,7 +294,14 @@ class MocapIngest(Node):
             self._wake.wait(min(wait, 0.05))
             self._wake.clear()
             with self._lock:
-                self._check_stale(time.time())
+                if self._stop.is_set() or not self.context.ok():
+                    return           # Ctrl-C shut the context down before close() stopped us
+                try:
+                    self._check_stale(time.time())
+                except RCLError:
+                    if self.context.ok():
+                        raise
+                    return
 
     # --- diagnostics -----------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
