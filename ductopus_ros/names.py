@@ -68,7 +68,7 @@ QOS_RELIABLE = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
-#: Latched state (slot state, board status snapshot): reliable + transient local, depth 1.
+#: Latched state (slot state, magnet drive, the sim's loads): reliable + transient local, depth 1.
 QOS_LATCHED = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1,

@@ -17,11 +17,9 @@ from __future__ import annotations
 import array
 import math
 import select
-import signal
 import threading
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
@@ -45,10 +43,6 @@ _LIVE_PREFIXES = ("maps.rc.", "publish_rc")
 class MavlinkBridge(Node):
     def __init__(self) -> None:
         super().__init__("mavlink_bridge")
-        # Ctrl-C shuts the context down (as SIGTERM does in node_util.run) instead of raising
-        # KeyboardInterrupt at a random bytecode: at 200-500 callbacks/s it otherwise lands in the
-        # executor's Future.__del__ now and then and prints "Exception ignored ... KeyboardInterrupt".
-        signal.signal(signal.SIGINT, lambda *_: rclpy.try_shutdown())
         self.params = node_util.declare_dataclass(self, BridgeParams)
         p = self.params.link
         key = None
@@ -328,7 +322,10 @@ class MavlinkBridge(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return node_util.run(MavlinkBridge, args=args)
+    # robust: Ctrl-C only sets a flag; the spin ends between callbacks and close() stops the
+    # reader thread before the context goes (at 200-500 commands/s a KeyboardInterrupt raised at a
+    # random bytecode, or a shutdown from the signal handler, otherwise breaks the exit now and then)
+    return node_util.run(MavlinkBridge, args=args, robust=True)
 
 
 if __name__ == "__main__":
