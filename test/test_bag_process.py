@@ -307,7 +307,7 @@ def test_replay_reproduces_rates_and_clock_drives_node_on_sim_time(peer, procs, 
 
 
 def test_play_rate_offset_pause_and_toggle(peer, procs, tmp_path: Path) -> None:
-    bag, t0 = _write_replay_bag(tmp_path / "flight", 3.0)
+    bag, t0 = _write_replay_bag(tmp_path / "flight", 6.0)   # 2.5 s of playback at x2
     setpoint = Stamped(peer, AttitudeSetpoint, "/" + names.SETPOINT, QoSProfile(depth=1000))
     clock = Stamped(peer, Clock, names.CLOCK, QoSProfile(depth=1000))
     player = NodeProcess("bag_play", name=PLAYER, vehicle_params=False, log_dir=tmp_path,
@@ -316,6 +316,11 @@ def test_play_rate_offset_pause_and_toggle(peer, procs, tmp_path: Path) -> None:
     procs.append(player.start())
     player.wait_discoverable(peer)
     wait_until(lambda: peer.node.count_publishers("/" + names.SETPOINT) >= 1, 10, what="publisher")
+    # discover the three services while paused: playback lasts 1 s once resumed, and a client's
+    # first discovery on a loaded machine can take longer than that
+    services = {"/" + n for n in (names.BAG_PAUSE, names.BAG_RESUME, names.BAG_TOGGLE_PAUSED)}
+    wait_until(lambda: services <= {n for n, _ in peer.node.get_service_names_and_types()}, 20,
+               what="the player's services")
     assert peer.call(Trigger, names.BAG_TOGGLE_PAUSED, Trigger.Request()).message == "resumed"
     setpoint.wait_count(20, 10)
     assert peer.call(Trigger, names.BAG_PAUSE, Trigger.Request()).message == "paused"
@@ -330,14 +335,14 @@ def test_play_rate_offset_pause_and_toggle(peer, procs, tmp_path: Path) -> None:
     assert peer.call(Trigger, names.BAG_TOGGLE_PAUSED, Trigger.Request()).message == "resumed"
     wait_until(lambda: not player.running(), 20, what="player to finish")
     assert player.proc.returncode == 0, player.log()
-    # offset 1.0 s skips setpoints k = 0..196 (every 4th of 200 Hz): 100 of 150 remain
+    # offset 1.0 s skips setpoints k = 0..196 (every 4th of 200 Hz): 250 of 300 remain
     # (acknowledged by DDS before the player left; this busy process may still be delivering)
-    setpoint.wait_count(100, 10)
-    assert len(setpoint) == 100
+    setpoint.wait_count(250, 10)
+    assert len(setpoint) == 250
     assert setpoint.messages[0].roll == pytest.approx(2.0)
     before = [t for t in setpoint.times if t < t_paused]
     after = [t for t in setpoint.times if t > t_resume]
-    assert len(before) + len(after) == 100             # nothing sent while paused
+    assert len(before) + len(after) == 250             # nothing sent while paused
     # rate x2: 50 Hz in the bag are sent at 100 Hz, before and after the pause
     assert _rate(before) == pytest.approx(100.0, rel=0.05)
     assert _rate(after) == pytest.approx(100.0, rel=0.02)
