@@ -375,10 +375,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     say = lambda s: print(f"[demo] {s}", flush=True)  # noqa: E731
     load = os.getloadavg()[0] / (os.cpu_count() or 1)
-    extra = overload_params(load, stale_frames=12 if load <= 4.0 else 30)
+    # Seven Python processes plus the recorder share this computer with the simulated vehicle:
+    # even on a quiet 2-core machine a single 25 ms gap in the state stream (3 frames) was seen to
+    # end the take-off in FAILSAFE. The simulated run therefore always uses the relaxed limits
+    # (said and recorded); the 3-frame default stays in config/ for the flight computer.
+    extra = overload_params(load, threshold=-1.0, stale_frames=12 if load <= 4.0 else 30)
     if extra:
-        say(f"WARNING: this machine is overloaded ({load:.1f} runnable processes per core): "
-            f"the controller's stale-state failsafe is relaxed for this simulated run: {extra}")
+        say(f"WARNING: simulated run on a shared computer ({load:.1f} runnable processes per core): "
+            f"the stale-state failsafe is relaxed for this run: {extra}")
     graph = Graph(GraphOptions(out_dir=out, namespace=opts.namespace, extra_params=extra))
     (out / "run.json").write_text(json.dumps({"load_per_core": load, "overrides": extra}))
     say(f"output folder {out}")
