@@ -105,17 +105,24 @@ class RobustExecutor(SingleThreadedExecutor):
                                             throttle_duration_sec=2.0)
 
 
+class _StartupFailed(Exception):
+    def __init__(self, code: int) -> None:
+        super().__init__(code)
+        self.code = code
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None,
-        robust: bool = False) -> int:
+        robust: bool = False, startup_errors: tuple[type[Exception], ...] = ()) -> int:
     """The main() of every node: init, build the node, spin, clean shutdown on Ctrl-C / SIGTERM.
 
-    A bad parameter at start-up (ParameterError) prints the message and exits with status 2.
+    A bad parameter at start-up (ParameterError), or one of ``startup_errors`` raised while the
+    node is built (e.g. an unreadable bag), prints the message and exits with status 2.
     """
-    return run_nodes([node_factory], args, robust)
+    return run_nodes([node_factory], args, robust, startup_errors)
 
 
 def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None = None,
-              robust: bool = False) -> int:
+              robust: bool = False, startup_errors: tuple[type[Exception], ...] = ()) -> int:
     """Several nodes in one process under one executor (as a component container hosts them).
 
     ``robust`` (the control nodes, which publish from callbacks at 200-500 Hz): rclpy's own signal
@@ -139,7 +146,11 @@ def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None =
     executor = RobustExecutor(stop) if robust else None
     try:
         for factory in node_factories:
-            nodes.append(factory())
+            try:
+                nodes.append(factory())
+            except startup_errors as exc:
+                print(f"[ERROR] {exc}", file=sys.stderr)
+                raise _StartupFailed(2) from exc
         if executor is None:
             executor = SingleThreadedExecutor()
         for node in nodes:
@@ -148,6 +159,8 @@ def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None =
     except P.ParameterError as exc:
         print(f"[ERROR] bad parameter: {exc}", file=sys.stderr)
         code = 2
+    except _StartupFailed as exc:
+        code = exc.code
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

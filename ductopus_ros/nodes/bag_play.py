@@ -290,14 +290,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = ros
     from ductopus_ros import node_util
 
-    def make() -> BagPlayer:
-        try:
-            return BagPlayer(args)
-        except rb.BagError as exc:
-            print(f"[ERROR] {exc}", file=sys.stderr)
-            raise SystemExit(2)
-
-    return node_util.run(make, args=argv)
+    return node_util.run(lambda: BagPlayer(args), args=argv, startup_errors=(rb.BagError,))
 
 
 if __name__ == "__main__":

@@ -410,14 +410,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(remove_ros_args(argv)[1:])
     from ductopus_ros import node_util
 
-    def make() -> BagRecorder:
-        try:
-            return BagRecorder(args)
-        except rb.BagError as exc:
-            print(f"[ERROR] {exc}", file=sys.stderr)
-            raise SystemExit(2)
-
-    return node_util.run(make, args=argv)
+    return node_util.run(lambda: BagRecorder(args), args=argv, startup_errors=(rb.BagError,))
 
 
 if __name__ == "__main__":
