@@ -57,9 +57,10 @@
       integral_limit_m_s2: 1.0
       tilt_max_rad: 0.2
     scheduling:
-      rate_hz: 200.0                     # predict-only tick rate between states (500 supported)
-      mode: thread                       # thread (absolute deadlines) | timer (rclpy; forced with use_sim_time)
+      rate_hz: 200.0                     # flying: a step + command on every state, and a predict-only tick when none came for 1/rate_hz (500 supported)
+      idle_rate_hz: 10.0                 # DISARMED / EMERGENCY (zero rotor demand): ticks, control/wrench and control/eso at 10 Hz; mode changes at once
+      mode: timer                        # timer (rclpy timer restarted by each state step, one thread) | thread (dedicated thread, absolute deadlines)
       gc_control: true                   # gc frozen after start-up, young-generation collections after ticks
       eso_every: 1                       # publish control/eso every N-th step ...
-      eso_rate_max_hz: 100.0             # ... and at most at 100 Hz (mode changes at once; 0: no limit)
+      eso_rate_max_hz: 100.0             # ... and at most at 100 Hz while flying (mode changes at once; 0: no limit)
       diagnostics_rate_hz: 1.0

@@ -47,7 +47,9 @@
         button_threshold_us: 1700.0  # [us] switch at or above = pressed
     poll_rate_hz: 100.0            # [Hz] link timers run at least this often (frames are read on arrival)
     status_rate_hz: 10.0           # [Hz] board/status
+    mode_poll_rate_hz: 10.0        # [Hz] control/eso mode read before every actuator command and at least this often
     diagnostics_rate_hz: 1.0       # [Hz] /diagnostics
     forward_mocap: true            # mocap/pose -> ATT_POS_MOCAP
+    forward_mocap_rate_hz: 30.0    # [Hz] newest pose forwarded this often (not in the control path); 0 = every pose
     publish_rc: true               # RC_CHANNELS -> rc/joy
     rearm_on_restart: false        # restarted with the controller ARMED but the board disarmed: re-arm? (false = safe)

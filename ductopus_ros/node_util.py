@@ -20,6 +20,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
 
 from .core import params as P
+from .lean_executor import LeanExecutor
 
 T = TypeVar("T")
 
@@ -142,23 +143,23 @@ class RobustEventsExecutor:
 
 
 def _make_robust_executor(stop: threading.Event):
-    """The executor of the robust (control) nodes: :class:`RobustExecutor`, or with
-    ``DUCTOPUS_EXECUTOR=events`` (opt-in) :class:`RobustEventsExecutor` when this rclpy has it.
-
-    Not the default: in lockstep sim-time runs the events executor sometimes never dispatched
-    the first state (the sim waited 5 s for the answer; 2 of 6 runs), and an event lost at start
-    is not acceptable in the flight chain until it is understood."""
-    choice = os.environ.get("DUCTOPUS_EXECUTOR", "single")
+    """The executor of the robust (control) nodes: :class:`~ductopus_ros.lean_executor.LeanExecutor`
+    (a reused wait set; default), or with ``DUCTOPUS_EXECUTOR=single`` rclpy's
+    SingleThreadedExecutor (:class:`RobustExecutor`), or ``events`` rclpy's C++ EventsExecutor
+    (:class:`RobustEventsExecutor`) when this rclpy has it - for comparisons."""
+    choice = os.environ.get("DUCTOPUS_EXECUTOR", "lean")
     if choice == "events":
         try:
             return RobustEventsExecutor(stop)
         except (ImportError, AttributeError) as exc:
             print(f"[WARN] DUCTOPUS_EXECUTOR=events: not available in this rclpy ({exc}); "
-                  "using the single-threaded executor", file=sys.stderr)
-    elif choice != "single":
-        print(f"[WARN] DUCTOPUS_EXECUTOR={choice!r} unknown (single | events); using single",
+                  "using the lean executor", file=sys.stderr)
+    elif choice == "single":
+        return RobustExecutor(stop)
+    elif choice != "lean":
+        print(f"[WARN] DUCTOPUS_EXECUTOR={choice!r} unknown (lean | single | events); using lean",
               file=sys.stderr)
-    return RobustExecutor(stop)
+    return LeanExecutor(stop)
 
 
 class _StartupFailed(Exception):
@@ -211,8 +212,10 @@ def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None =
             executor = SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
-        if isinstance(executor, RobustEventsExecutor) and nodes:
-            nodes[0].get_logger().info("executor: rclpy EventsExecutor (DUCTOPUS_EXECUTOR=events)")
+        if not isinstance(executor, LeanExecutor) and robust and nodes:
+            kind = ("rclpy EventsExecutor" if isinstance(executor, RobustEventsExecutor)
+                    else "rclpy SingleThreadedExecutor")
+            nodes[0].get_logger().info(f"executor: {kind} (DUCTOPUS_EXECUTOR)")
         executor.spin()
     except P.ParameterError as exc:
         print(f"[ERROR] bad parameter: {exc}", file=sys.stderr)

@@ -175,7 +175,7 @@ class RosPeer:
 
     def __init__(self, name: str = "test_peer", namespace: str = "") -> None:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
+        from ductopus_ros.lean_executor import LeanExecutor
 
         self._rclpy = rclpy
         self.context = rclpy.Context()
@@ -185,7 +185,9 @@ class RosPeer:
         # of a 120 Hz best-effort stream here (a separate subscriber process saw all of it),
         # which made waits on streams time out at random. The test's main thread never spins:
         # it polls what the callbacks collected, and service calls wait on their futures.
-        self.executor = SingleThreadedExecutor(context=self.context)
+        # The nodes' own lean executor: the peer collects several 100-300 Hz streams and
+        # publishes others next to the graph it tests, on the same two cores.
+        self.executor = LeanExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()

@@ -26,7 +26,7 @@ import yaml
 from harness import ROOT
 from ductopus_ros import names
 from ductopus_ros.core import scenario as S
-from ductopus_ros.tools.demo_graph import Graph, GraphOptions, check_bag, overload_params
+from ductopus_ros.tools.demo_graph import Graph, GraphOptions, check_bag
 
 SCENARIOS = ROOT / "config" / "scenarios"
 
@@ -70,11 +70,10 @@ def short_paper_flight(path: Path) -> Path:
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    # The suite runs next to other process tests on small shared machines: the 25 ms stale-state
-    # limits are always widened here (to 30 frames, demo_graph.overload_params) so that a process
-    # waiting for a CPU does not end the flight in FAILSAFE; the failsafe timing itself is
-    # tested by the controller's and mocap_ingest's own process tests.
-    g = Graph(GraphOptions(out_dir=out, extra_params=overload_params(float("inf"), stale_frames=30)))
+    # The design's limits (3-frame stale failsafe, 200 ms watchdogs) at normal scheduling, as the
+    # demo flies: a flight that ends in FAILSAFE here is a CPU or timing defect to fix.
+    g = Graph(GraphOptions(out_dir=out))
+    assert g.safety_limits()["controller failsafe.stale_frames"] == 3
     g.start(settle_s=1.0)
     yield g
     for p in g.procs:

@@ -262,7 +262,7 @@ def test_results_check_table_and_json(tmp_path):
 
 def test_demo_graph_overrides_win_over_node_specific_files(tmp_path):
     """rcl applies `/**/<node>` entries over `/**` and -p, so overrides go in such a file, last."""
-    from ductopus_ros.tools.demo_graph import Graph, GraphOptions, overload_params
+    from ductopus_ros.tools.demo_graph import Graph, GraphOptions
 
     g = Graph(GraphOptions(out_dir=tmp_path, extra_params={"mocap_ingest": {"health.stale_frames": 7}}))
     cmd = g.command("mocap_ingest")
@@ -280,5 +280,9 @@ def test_demo_graph_overrides_win_over_node_specific_files(tmp_path):
     board = sim_params["/**/sim"]["ros__parameters"]["board"]
     assert board == {"mode": "mavlink", "connection": f"udpin:127.0.0.1:{g.ports['mavlink']}"}
     assert len(set(g.ports.values())) == 3
-    assert overload_params(0.5) == {}
-    assert overload_params(5.0)["attitude_controller"]["failsafe.stale_frames"] == 12
+    # the run record's limits are the configured ones (and overrides, when a caller gives any)
+    limits = g.safety_limits()
+    assert limits["controller failsafe.stale_frames"] == 3
+    assert limits["mocap_ingest health.stale_frames"] == 7
+    assert limits["allocator wrench_timeout_s"] == pytest.approx(0.2)
+    assert limits["board watchdog_timeout_s"] == pytest.approx(0.2)

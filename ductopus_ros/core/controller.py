@@ -193,23 +193,41 @@ class ControllerConfig:
 class SchedulingConfig:
     """How the attitude_controller node runs the core (parameters ``scheduling.*``; node only).
 
-    The node steps the controller on every new state at once and, in between, on a fixed-rate
-    tick (predict-only ESO steps) so commands leave at least at ``rate_hz``.
+    While flying (ARMED, FAILSAFE) the node steps the controller on every new state at once and,
+    when no state has come for one period, on a tick (predict-only ESO steps), so commands leave
+    at least at ``rate_hz`` and never more than one per period beyond the states. On the ground
+    (DISARMED, EMERGENCY: the rotor demand is zero) it ticks and publishes at ``idle_rate_hz``
+    only, mode changes at once.
     """
 
-    rate_hz: float = spec(200.0, "Hz", "fixed tick rate of predict-only steps (200 default, "
-                          "500 supported)", lo=10.0, hi=2000.0)
-    mode: str = spec("thread", "", "thread: a dedicated control thread sleeping to absolute "
-                     "monotonic deadlines (low jitter); timer: an rclpy timer (needed with "
-                     "use_sim_time). Read-only at run time", choices=("thread", "timer"))
+    rate_hz: float = spec(200.0, "Hz", "control rate while flying: at least one step and "
+                          "command per 1/rate_hz (200 default, 500 supported)", lo=10.0, hi=2000.0)
+    idle_rate_hz: float = spec(10.0, "Hz", "rate of ticks and of control/wrench + control/eso "
+                               "while DISARMED or EMERGENCY (zero rotor demand; mode changes "
+                               "are published at once)", lo=1.0, hi=2000.0)
+    mode: str = spec("timer", "", "timer: an rclpy timer, restarted by every state step (one "
+                     "thread); thread: a dedicated control thread sleeping to absolute monotonic "
+                     "deadlines. With use_sim_time always timer. Read-only at run time",
+                     choices=("thread", "timer"))
     gc_control: bool = spec(True, "", "freeze start-up objects and run the garbage collector "
                             "in small steps right after a tick instead of at random times "
                             "(read-only at run time)")
     eso_every: int = spec(1, "", "publish control/eso every N-th step (1: every step)", lo=1,
                           hi=1000)
-    eso_rate_max_hz: float = spec(100.0, "Hz", "publish control/eso at most this often (mode "
-                                  "changes always at once; 0: no limit)", lo=0.0, hi=10000.0)
+    eso_rate_max_hz: float = spec(100.0, "Hz", "publish control/eso at most this often while "
+                                  "flying (mode changes always at once; 0: no limit)", lo=0.0,
+                                  hi=10000.0)
     diagnostics_rate_hz: float = spec(1.0, "Hz", "rate of /diagnostics", lo=0.1, hi=50.0)
+
+    def __post_init__(self) -> None:
+        if self.idle_rate_hz > self.rate_hz:
+            raise ParameterError(f"scheduling.idle_rate_hz = {self.idle_rate_hz:g} Hz is above "
+                                 f"scheduling.rate_hz = {self.rate_hz:g} Hz: the ground rate "
+                                 "must not exceed the flight rate")
+
+    @property
+    def idle_period_s(self) -> float:
+        return 1.0 / self.idle_rate_hz
 
     @property
     def period_s(self) -> float:
@@ -324,6 +342,7 @@ class AttitudeController:
         self._last_step_s: float | None = None
         self._last_meas: StateSample | None = None
         self._last_meas_arrival_s: float | None = None
+        self._observed: StateSample | None = None    # accepted by observe(), not yet stepped
         self._last_rejected_reason = ""
         self._setpoint = Setpoint(thrust_n=0.0)
         self._setpoint_raw: Setpoint | None = None
@@ -533,6 +552,21 @@ class AttitudeController:
             sp, roll=min(max(sp.roll, -t), t), pitch=min(max(sp.pitch, -t), t), yaw=wrap_pi(sp.yaw),
             thrust_n=min(max(sp.thrust_n, 0.0), self.config.thrust_max_n))
 
+    def observe(self, now_s: float, measurement: StateSample) -> bool:
+        """Take a measurement without stepping the estimators; True if it was accepted.
+
+        The node's light path on the ground (DISARMED, EMERGENCY): arming and the freshness check
+        need every sample, but nothing is flown and :meth:`arm` re-initialises the estimators
+        from the measurement, so they are stepped only at the node's idle rate. The next
+        :meth:`step` given this same sample uses it without checking or re-timing it.
+        """
+        if not math.isfinite(now_s) or not self._accept_measurement(measurement):
+            return False
+        self._last_meas = measurement
+        self._last_meas_arrival_s = now_s
+        self._observed = measurement
+        return True
+
     def step(self, now_s: float, measurement: StateSample | None, setpoint: Setpoint | None,
              achieved: tuple[float, np.ndarray] | None = None) -> ControlOutput:
         """One control step at ``now_s``; see the module docstring."""
@@ -545,10 +579,13 @@ class AttitudeController:
         self.steps += 1
 
         meas = None
-        if measurement is not None and self._accept_measurement(measurement):
+        if measurement is not None and measurement is self._observed:
+            meas = measurement              # accepted and timed by observe()
+        elif measurement is not None and self._accept_measurement(measurement):
             meas = measurement
             self._last_meas = measurement
             self._last_meas_arrival_s = now_s
+        self._observed = None
         if meas is None:
             self.predict_only_steps += 1
         if setpoint is not None:

@@ -711,8 +711,15 @@ class BridgeParams:
                                "at least this often; frames are read as soon as they arrive",
                                lo=1.0, hi=2000.0)
     status_rate_hz: float = spec(10.0, "Hz", "board/status publish rate", lo=0.1, hi=200.0)
+    mode_poll_rate_hz: float = spec(10.0, "Hz", "the controller's mode (control/eso) is read "
+                                    "before every actuator command and at least this often",
+                                    lo=1.0, hi=200.0)
     diagnostics_rate_hz: float = spec(1.0, "Hz", "/diagnostics publish rate", lo=0.1, hi=10.0)
     forward_mocap: bool = spec(True, "", "forward mocap/pose as ATT_POS_MOCAP")
+    forward_mocap_rate_hz: float = spec(
+        30.0, "Hz", "ATT_POS_MOCAP rate: the newest mocap/pose is forwarded this often (a board "
+        "estimator wants 30-50 Hz; the pose is not in the control path); 0: every pose",
+        lo=0.0, hi=1000.0)
     publish_rc: bool = spec(True, "", "publish RC_CHANNELS as sensor_msgs/Joy on rc/joy")
     rearm_on_restart: bool = spec(
         False, "", "on start-up with the controller ARMED but the board disarmed (its watchdog "

@@ -3,13 +3,18 @@
 Thin wiring around :class:`ductopus_ros.core.allocation.Allocator`:
 
 * ``control/eso`` (EsoState) gives the controller's mode: the rotors are commanded only while
-  the mode is ARMED or FAILSAFE and that stream is fresh (``mode_timeout_s``); a change to a
-  non-flying mode publishes a zero command at once;
+  the mode is ARMED or FAILSAFE and that stream is fresh (``mode_timeout_s``). It is *polled*
+  (taken before each allocation and at each watchdog tick, never a wake-up of its own): the
+  controller publishes a mode change before the wrench of the same step, so the wrench that
+  follows is allocated with the new mode; a change to a non-flying mode seen at a watchdog tick
+  publishes a zero command at once;
 * every ``control/wrench`` (WrenchStamped, body FRD, thrust = -force.z) is allocated immediately
   and published on ``actuators/command`` (rotor speeds, vane angles, requested and achieved
   wrench, saturation flags, armed, sequence, ``source_stamp`` = the wrench's header stamp, i.e.
   the state sample it derives from);
-* a watchdog publishes zero commands while the wrench stream is missing (``wrench_timeout_s``);
+* a watchdog publishes zero commands while the wrench stream is missing (``wrench_timeout_s``),
+  repeated at ``watchdog_rate_hz``; it is a timer restarted by every wrench, so while the stream
+  flows it never wakes the node;
 * NaN/inf wrenches are dropped and counted; /diagnostics once a second.
 """
 from __future__ import annotations
@@ -26,6 +31,7 @@ from ductopus_interfaces.msg import ActuatorCommand, EsoState
 
 from .. import names, node_util
 from ..core.allocation import AllocationResult, Allocator, AllocatorConfig
+from ..lean_executor import polled
 
 OK, WARN, ERROR = 0, 1, 2
 FLYING_MODES = (EsoState.MODE_ARMED, EsoState.MODE_FAILSAFE)
@@ -42,6 +48,7 @@ class ActuatorAllocatorNode(Node):
         node_util.on_dataclass_change(self, AllocatorConfig, "", self._apply_config)
         self._mode = EsoState.MODE_DISARMED
         self._mode_at = -math.inf
+        self._eso_seen = 0
         self._wrench_at = -math.inf
         self._last_wrench: WrenchStamped | None = None
         self._sequence = 0
@@ -52,10 +59,10 @@ class ActuatorAllocatorNode(Node):
         self._last_sat = 0
         self.pub = self.create_publisher(ActuatorCommand, names.ACTUATORS, names.QOS_STREAM)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
-        # ESO first: when both are ready the executor takes the mode before the wrench.
-        self.create_subscription(EsoState, names.ESO, self._on_eso, names.QOS_STREAM)
+        self._eso = polled(self, EsoState, names.ESO, names.QOS_STREAM)
         self.create_subscription(WrenchStamped, names.WRENCH, self._on_wrench, names.QOS_STREAM)
-        self._watchdog = self.create_timer(1.0 / self.config.watchdog_rate_hz, self._on_watchdog)
+        self._watchdog = self.create_timer(self.config.wrench_timeout_s, self._on_watchdog)
+        self._arm_watchdog(True)      # no stream yet: zero commands at the repeat rate
         self.create_timer(1.0, self._diagnostics)
         self.get_logger().info(
             f"actuator_allocator: {names.WRENCH} -> {names.ACTUATORS}, airspeed compensation "
@@ -63,23 +70,32 @@ class ActuatorAllocatorNode(Node):
             f"{self.config.wrench_timeout_s * 1e3:.0f} ms")
 
     def _apply_config(self, config: AllocatorConfig) -> None:
-        rate_changed = config.watchdog_rate_hz != self.config.watchdog_rate_hz
         self.config = config
         self.core.set_config(config)
-        if rate_changed:
-            self._watchdog.cancel()
-            self._watchdog = self.create_timer(1.0 / config.watchdog_rate_hz, self._on_watchdog)
+        self._arm_watchdog(self._timed_out)
+
+    def _arm_watchdog(self, timed_out: bool) -> None:
+        """Restart the watchdog: one wrench timeout from now, or (timed out) the repeat period."""
+        period = 1.0 / self.config.watchdog_rate_hz if timed_out else self.config.wrench_timeout_s
+        ns = int(period * 1e9)
+        if self._watchdog.timer_period_ns != ns:
+            self._watchdog.timer_period_ns = ns
+        self._watchdog.reset()
 
     def _flying(self, now: float) -> bool:
         return self._mode in FLYING_MODES and now - self._mode_at <= self.config.mode_timeout_s
 
     # --- inputs -----------------------------------------------------------------------------
-    def _on_eso(self, msg: EsoState) -> None:
+    def _poll_mode(self, now: float) -> bool:
+        """Take the controller's newest mode; True when it just left the flying modes."""
+        msg = self._eso.latest()
+        if msg is None or self._eso.count == self._eso_seen:
+            return False
+        self._eso_seen = self._eso.count
         was_flying = self._mode in FLYING_MODES
         self._mode = msg.mode
-        self._mode_at = time.monotonic()
-        if was_flying and msg.mode not in FLYING_MODES:
-            self._publish_zero("mode " + MODE_TEXT.get(msg.mode, str(msg.mode)))
+        self._mode_at = now
+        return was_flying and msg.mode not in FLYING_MODES
 
     def _on_wrench(self, msg: WrenchStamped) -> None:
         f, t = msg.wrench.force, msg.wrench.torque
@@ -90,22 +106,27 @@ class ActuatorAllocatorNode(Node):
                                       throttle_duration_sec=2.0)
             return
         now = time.monotonic()
+        self._poll_mode(now)
         self._wrench_at = now
         self._last_wrench = msg
         if self._timed_out:
             self._timed_out = False
+        self._arm_watchdog(False)
         torque = np.array(vals[1:])
         res = self.core.allocate(-f.z, torque, self._flying(now))
         self._publish(res, -f.z, torque, msg.header.stamp)
 
     def _on_watchdog(self) -> None:
         now = time.monotonic()
-        if now - self._wrench_at > self.config.wrench_timeout_s:
+        if self._poll_mode(now):
+            self._publish_zero("mode " + MODE_TEXT.get(self._mode, str(self._mode)))
+        if now - self._wrench_at >= self.config.wrench_timeout_s - 1e-3:
             if not self._timed_out:
                 self._timed_out = True
                 self._timeouts += 1
                 self.get_logger().warning(
                     f"no {names.WRENCH} for {self.config.wrench_timeout_s * 1e3:.0f} ms: rotors zero")
+                self._arm_watchdog(True)
             self._publish_zero("wrench timeout")
 
     # --- outputs ----------------------------------------------------------------------------

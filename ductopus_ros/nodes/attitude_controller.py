@@ -7,11 +7,18 @@ Thin wiring around :class:`ductopus_ros.core.controller.AttitudeController`:
   the sample's age (ROS clock minus header.stamp, the capture instant; the message's own
   ``age`` field when the stamp is on another clock) goes with it, so the LADRC observer corrects
   at the capture time and predicts to now (``ladrc.delay_compensation_max_s``);
-* a fixed-rate tick (``scheduling.rate_hz``, 200 Hz default) in between -> predict-only steps
-  with the real elapsed time; by default a dedicated thread sleeping to absolute monotonic
-  deadlines (``scheduling.mode: thread``), or an rclpy timer (``timer``, used with sim time);
-* ``control/setpoint`` (AttitudeSetpoint) and ``actuators/command`` (the allocator's achieved
-  wrench, fed to the ESO) are stored and used by the next step;
+* while flying, a tick when no state came for one period (``scheduling.rate_hz``, 200 Hz
+  default) -> a predict-only step with the real elapsed time; every state step restarts the
+  period, so at 120 Hz mocap the commands leave at ~240 Hz (each state at once, one tick between)
+  and never more than one period apart. On the ground (DISARMED, EMERGENCY) ticks and outputs run
+  at ``scheduling.idle_rate_hz`` (10 Hz) - the rotor demand is zero - and a mode change is
+  published at once. With ``use_sim_time`` every state is stepped and answered and the tick runs
+  at ``rate_hz`` in every mode: a lockstep simulator advances only when the command of the
+  previous period arrived. The tick is an rclpy timer (``scheduling.mode: timer``, default, one thread)
+  or a dedicated thread sleeping to absolute monotonic deadlines (``thread``);
+* ``control/setpoint`` (AttitudeSetpoint) is stored for the next step; ``actuators/command`` (the
+  allocator's achieved wrench, fed to the ESO) is *polled* at each step (it never wakes the
+  node: one wake-up per command would double the node's cost);
 * out: ``control/wrench`` (WrenchStamped, body FRD: force = (0, 0, -thrust_n), torque in N m;
   header.stamp = the stamp of the state sample the command derives from, for latency tracing;
   frame_id ``frd``), ``control/eso`` (EsoState incl. the mode; on a mode change published *before*
@@ -41,6 +48,7 @@ from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeS
 
 from .. import names, node_util
 from ..core import params as P
+from ..lean_executor import polled
 from ..core.mocap_pipeline import LatencyStats
 from ..core.controller import (
     MODE_ARMED, MODE_EMERGENCY, MODE_FAILSAFE, MODE_NAMES, AttitudeController,
@@ -48,6 +56,7 @@ from ..core.controller import (
 )
 
 OK, WARN, ERROR = 0, 1, 2
+_FLYING = (MODE_ARMED, MODE_FAILSAFE)
 BODY_FRAME = "frd"
 
 
@@ -81,6 +90,11 @@ class AttitudeControllerNode(Node):
         self._setpoint: Setpoint | None = None
         self._achieved: tuple[float, np.ndarray] | None = None
         self._achieved_at = -math.inf
+        self._achieved_seen = 0
+        self._published_at = -math.inf     # last control/wrench (idle-rate gating)
+        self._flying = False
+        self._full_rate = self._sim_time    # lockstep sims need a command every period
+        self._observed: tuple[StateSample, object] | None = None   # on the ground, not stepped
         self._source_stamp = None          # builtin_interfaces/Time of the state behind the output
         self._source_stamp_s = math.nan
         self._published = 0
@@ -101,8 +115,7 @@ class AttitudeControllerNode(Node):
         self.create_subscription(AttitudeState, names.STATE, self._on_state, names.QOS_STREAM)
         self.create_subscription(AttitudeSetpoint, names.SETPOINT, self._on_setpoint,
                                  names.QOS_RELIABLE)
-        self.create_subscription(ActuatorCommand, names.ACTUATORS, self._on_actuators,
-                                 names.QOS_STREAM)
+        self._actuators = polled(self, ActuatorCommand, names.ACTUATORS, names.QOS_STREAM)
         self.create_subscription(Bool, names.PILOT_LOST, self._on_pilot_lost, names.QOS_LATCHED)
         self.create_service(SetBool, names.ARM, self._on_arm)
         self.create_service(Trigger, names.EMERGENCY_STOP, self._on_estop)
@@ -117,7 +130,8 @@ class AttitudeControllerNode(Node):
             self._thread = threading.Thread(target=self._control_thread, name="control",
                                             daemon=True)
         else:
-            self._timer = self.create_timer(self.sched.period_s, self._tick)
+            self._timer = self.create_timer(self._tick_period_s(), self._tick)
+        self._next_tick = time.monotonic() + self.sched.idle_period_s   # thread mode
         if self.sched.gc_control:
             gc.collect()
             gc.freeze()
@@ -165,9 +179,7 @@ class AttitudeControllerNode(Node):
             self.get_logger().info(f"parameters applied: {', '.join(sorted(ctl))}")
         if sched is not None:
             self.sched = sched
-            if self._timer is not None:
-                self._timer.cancel()
-                self._timer = self.create_timer(sched.period_s, self._tick)
+            self._set_tick_period()
         return SetParametersResult(successful=True)
 
     # --- inputs -----------------------------------------------------------------------------
@@ -198,11 +210,18 @@ class AttitudeControllerNode(Node):
                              self._sample_age_s(stamp_s, msg.age))
         with self._lock:
             t0 = time.perf_counter()
+            if self.core.mode not in _FLYING and not self._full_rate:
+                # on the ground: record it (freshness, arming); stepped at the next idle tick
+                if self.core.observe(self._now(), sample):
+                    self._observed = (sample, msg.header.stamp)
+                return
             out = self.core.step(self._now(), sample, self._setpoint, self._achieved_fresh())
             if out.measurement_used:
                 self._source_stamp = msg.header.stamp
                 self._source_stamp_s = out.source_stamp_s
             self._publish(out)
+            if self._flying or self._full_rate:
+                self._restart_period()
             self._record_cost(time.perf_counter() - t0)
 
     def _on_setpoint(self, msg: AttitudeSetpoint) -> None:
@@ -217,7 +236,12 @@ class AttitudeControllerNode(Node):
             return
         self._setpoint = sp
 
-    def _on_actuators(self, msg: ActuatorCommand) -> None:
+    def _poll_actuators(self) -> None:
+        """Take the allocator's newest command (if a new one came) as the achieved wrench."""
+        msg = self._actuators.latest()
+        if msg is None or self._actuators.count == self._achieved_seen:
+            return
+        self._achieved_seen = self._actuators.count
         tau = msg.torque_achieved
         vals = (msg.thrust_achieved, tau.x, tau.y, tau.z)
         if not all(math.isfinite(x) for x in vals):
@@ -235,33 +259,71 @@ class AttitudeControllerNode(Node):
                 "unless the pilot returns")
 
     def _achieved_fresh(self) -> tuple[float, np.ndarray] | None:
+        self._poll_actuators()
         if self._now() - self._achieved_at <= self.config.achieved_timeout_s:
             return self._achieved
         return None
 
     # --- ticks ------------------------------------------------------------------------------
+    def _tick_period_s(self) -> float:
+        return self.sched.period_s if self._flying or self._full_rate else self.sched.idle_period_s
+
+    def _set_tick_period(self) -> None:
+        """Flying: ticks at rate_hz; on the ground: at idle_rate_hz (called on mode changes)."""
+        period = self._tick_period_s()
+        if self._timer is not None:
+            self._timer.timer_period_ns = int(period * 1e9)
+            self._timer.reset()
+        self._next_tick = time.monotonic() + period
+
+    def _restart_period(self) -> None:
+        """A state step just published a command: the next tick is one period from now."""
+        if self._timer is not None:
+            self._timer.reset()
+        else:
+            self._next_tick = time.monotonic() + self.sched.period_s
+
     def _tick(self) -> None:
         with self._lock:
             t0 = time.perf_counter()
-            out = self.core.step(self._now(), None, self._setpoint, self._achieved_fresh())
+            observed, self._observed = self._observed, None
+            out = self.core.step(self._now(), observed[0] if observed else None, self._setpoint,
+                                 self._achieved_fresh())
+            if observed is not None and out.measurement_used:
+                self._source_stamp = observed[1]
+                self._source_stamp_s = out.source_stamp_s
             self._publish(out)
             self._record_cost(time.perf_counter() - t0)
         self._ticks += 1
+        if self._timer is not None and self.sched.gc_control:
+            self._collect_garbage()
+
+    def _collect_garbage(self) -> None:
+        # Young-generation collection right after a tick, when the next deadline is furthest
+        # away; everything from start-up is frozen out of the collector.
+        if self._ticks % 20 == 0:
+            gc.collect(0)
+        if self._ticks % 2000 == 0:
+            gc.collect(1)
 
     def _control_thread(self) -> None:
-        """Predict-only steps at absolute monotonic deadlines (no drift, no accumulated lateness)."""
-        period = self.sched.period_s
-        deadline = time.monotonic() + period
-        n = 0
+        """Predict-only steps at absolute monotonic deadlines (no drift, no accumulated lateness);
+        a state step moves the deadline to one period after it."""
         while not self._stop.is_set():
+            deadline = self._next_tick
             delay = deadline - time.monotonic()
             if delay > 0.0:
                 if self._stop.wait(delay):
                     break
+                continue          # the deadline may have moved meanwhile: look again
             if not self.context.ok():      # shutting down: rclpy is gone, stop quietly
                 break
-            now = time.monotonic()
-            late = now - deadline
+            late = time.monotonic() - deadline
+            with self._lock:
+                if self._next_tick != deadline:     # a state step came first
+                    continue
+                period = self._tick_period_s()
+                self._next_tick = deadline + period
             try:
                 self._tick()
             except Exception as exc:  # never let the control thread die silently
@@ -269,34 +331,34 @@ class AttitudeControllerNode(Node):
                     break
                 self.get_logger().error(f"control tick failed: {exc!r}", throttle_duration_sec=1.0)
             self._tick_late.add(late)
-            period = self.sched.period_s
-            deadline += period
-            if time.monotonic() > deadline:          # fell behind: skip, do not burst
-                self._overruns += 1
-                deadline = time.monotonic() + period
-            n += 1
+            with self._lock:
+                if time.monotonic() > self._next_tick:          # fell behind: skip, do not burst
+                    self._overruns += 1
+                    self._next_tick = time.monotonic() + period
             if self.sched.gc_control:
-                # Young-generation collection right after a tick, when the next deadline is
-                # furthest away; everything from start-up is frozen out of the collector.
-                if n % 20 == 0:
-                    gc.collect(0)
-                if n % 2000 == 0:
-                    gc.collect(1)
+                self._collect_garbage()
 
     # --- outputs ----------------------------------------------------------------------------
-    def _publish(self, out: ControlOutput) -> None:
+    def _publish(self, out: ControlOutput, force: bool = False) -> None:
         """Publish control/wrench and control/eso for one step (caller holds the lock).
 
         On a mode change the ESO (carrying the mode the allocator gates the rotors on) goes first;
         otherwise the wrench goes first, so the pose-to-command path does not wait for the ESO
         message to be built."""
-        self._published += 1
         changed = out.mode != self._last_mode
+        now = time.monotonic()
+        if not changed and not force and not self._flying and not self._full_rate and \
+                now - self._published_at < self.sched.idle_period_s - 0.002:
+            return      # on the ground: idle rate (the rotor demand is zero anyway)
+        self._published += 1
+        self._published_at = now
         if changed:
             self._log_mode(out.mode)
-            self._eso_at = time.monotonic()
+            self._eso_at = now
             self.pub_eso.publish(self._eso_msg(out))
-        self._last_mode = out.mode
+            self._last_mode = out.mode
+            self._flying = out.mode in (MODE_ARMED, MODE_FAILSAFE)
+            self._set_tick_period()
         w = WrenchStamped()
         if self._source_stamp is not None:
             w.header.stamp = self._source_stamp
@@ -308,8 +370,7 @@ class AttitudeControllerNode(Node):
         w.wrench.torque.x, w.wrench.torque.y, w.wrench.torque.z = float(tau[0]), float(tau[1]), float(tau[2])
         self.pub_wrench.publish(w)
         if not changed and self._published % self.sched.eso_every == 0:
-            now = time.monotonic()
-            rate = self.sched.eso_rate_max_hz
+            rate = self.sched.eso_rate_max_hz if self._flying else 0.0
             if rate <= 0.0 or now - self._eso_at >= 1.0 / rate:
                 self._eso_at = now
                 self.pub_eso.publish(self._eso_msg(out))
@@ -350,12 +411,16 @@ class AttitudeControllerNode(Node):
         with self._lock:
             now = self._now()
             if request.data:
+                was = self.core.mode
                 ok, reason = self.core.arm(now)
+                if ok and self.core.mode != was:
+                    # the mode change goes out now (and the tick switches to the flight rate)
+                    self._publish(self.core.step(now, None, self._setpoint, None), force=True)
             else:
                 was = self.core.mode
                 self.core.disarm()
                 ok, reason = True, f"disarmed (was {MODE_NAMES[was]})"
-                self._publish(self.core.step(now, None, self._setpoint, None))
+                self._publish(self.core.step(now, None, self._setpoint, None), force=True)
         # (rclpy forbids one logging call site with two severities: two calls)
         if ok:
             self.get_logger().info(f"arm request {request.data}: accepted: {reason}")
@@ -368,7 +433,7 @@ class AttitudeControllerNode(Node):
     def _on_estop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self._lock:
             out = self.core.emergency_stop(self._now())
-            self._publish(out)
+            self._publish(out, force=True)
         self.get_logger().warning("EMERGENCY STOP: rotors to zero, latched (disarm to clear)")
         response.success = True
         response.message = "emergency stop latched: zero rotor demand published; disarm to clear"

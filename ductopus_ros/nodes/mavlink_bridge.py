@@ -5,10 +5,14 @@ Thin wiring around :class:`ductopus_ros.core.mavlink_link.MavlinkLink`:
 * ``actuators/command`` (ActuatorCommand) -> one SET_ACTUATOR_CONTROL_TARGET each, sent inside the
   callback (no queue; the subscription keeps only the latest sample).
 * ``slots/magnets`` (MagnetCommand, latched) -> per-slot COMMAND_LONG with ACK/retry.
-* ``mocap/pose`` (PoseStamped, ENU/FLU) -> ATT_POS_MOCAP (NED/FRD, w-first, capture time).
+* ``mocap/pose`` (PoseStamped, ENU/FLU) -> ATT_POS_MOCAP (NED/FRD, w-first, capture time): the
+  newest pose at ``forward_mocap_rate_hz`` (30 Hz; polled, so the 120 Hz stream costs no wake-ups),
+  or every pose with 0.
 * ``control/eso`` mode: entering ARMED arms the board; DISARMED or EMERGENCY sends the zero-rotor
   target at once and COMPONENT_ARM_DISARM (forced on EMERGENCY). FAILSAFE keeps the rotors: the
-  controller is still flying the level, ramped-down descent.
+  controller is still flying the level, ramped-down descent. The ESO stream is *polled* - before
+  each actuator command (the allocator follows every mode change with a command) and at
+  ``mode_poll_rate_hz`` - so it costs no wake-up of its own.
 * out: ``board/status`` (BoardStatus), ``rc/joy`` (sensor_msgs/Joy), ``/diagnostics``;
   STATUSTEXT goes to the ROS log.
 """
@@ -30,6 +34,7 @@ from ductopus_interfaces.msg import ActuatorCommand, BoardStatus, EsoState, Magn
 
 from .. import names, node_util
 from ..core import frames
+from ..lean_executor import polled
 from ..core.mavlink_link import (SLOT_FAULT, BridgeParams, MavlinkLink, SigningKeyError,
                                  load_signing_key, stamp_to_usec)
 from ..core.params import ParameterError
@@ -63,8 +68,14 @@ class MavlinkBridge(Node):
                                  names.TOPIC_QOS[names.ACTUATORS])
         self.create_subscription(MagnetCommand, names.MAGNETS, self._on_magnets,
                                  names.TOPIC_QOS[names.MAGNETS])
-        self.create_subscription(EsoState, names.ESO, self._on_eso, names.TOPIC_QOS[names.ESO])
-        if self.params.forward_mocap:
+        self._eso = polled(self, EsoState, names.ESO, names.TOPIC_QOS[names.ESO])
+        self._eso_seen = 0
+        if self.params.forward_mocap and self.params.forward_mocap_rate_hz > 0.0:
+            self._poses = polled(self, PoseStamped, names.MOCAP_POSE,
+                                 names.TOPIC_QOS[names.MOCAP_POSE])
+            self._poses_seen = 0
+            self.create_timer(1.0 / self.params.forward_mocap_rate_hz, self._forward_pose)
+        elif self.params.forward_mocap:
             self.create_subscription(PoseStamped, names.MOCAP_POSE, self._on_pose,
                                      names.TOPIC_QOS[names.MOCAP_POSE])
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -80,6 +91,7 @@ class MavlinkBridge(Node):
         self._reader = threading.Thread(target=self._read_loop, name="mavlink_reader", daemon=True)
         self._reader.start()
         self.create_timer(1.0 / self.params.diagnostics_rate_hz, self._diagnostics)
+        self.create_timer(1.0 / self.params.mode_poll_rate_hz, self._poll_mode)
         self.get_logger().info(
             f"mavlink_bridge: {p.connection} (baud {p.baud}) as {p.system_id}/{p.component_id} -> "
             f"board {p.target_system}/{p.target_component}, magnets by {self.params.maps.magnets.method}, "
@@ -112,6 +124,7 @@ class MavlinkBridge(Node):
 
     # --- inputs ---------------------------------------------------------------------------------
     def _on_actuators(self, msg: ActuatorCommand) -> None:
+        self._poll_mode()
         now = time.monotonic()
         rotor, vane = msg.rotor_speed, msg.vane_angle
         if not (math.isfinite(rotor[0]) and math.isfinite(rotor[1]) and math.isfinite(vane[0])
@@ -141,6 +154,12 @@ class MavlinkBridge(Node):
         with self._lock:
             self.link.set_magnets(duty, time.monotonic())
 
+    def _forward_pose(self) -> None:
+        msg = self._poses.latest()
+        if msg is not None and self._poses.count != self._poses_seen:
+            self._poses_seen = self._poses.count
+            self._on_pose(msg)
+
     def _on_pose(self, msg: PoseStamped) -> None:
         p, q = msg.pose.position, msg.pose.orientation
         values = (p.x, p.y, p.z, q.w, q.x, q.y, q.z)
@@ -153,7 +172,12 @@ class MavlinkBridge(Node):
         with self._lock:
             self.link.send_mocap(usec, q_ned, pos_ned, time.monotonic())
 
-    def _on_eso(self, msg: EsoState) -> None:
+    def _poll_mode(self) -> None:
+        """Take the controller's newest mode (ESO stream) and act on a change."""
+        msg = self._eso.latest()
+        if msg is None or self._eso.count == self._eso_seen:
+            return
+        self._eso_seen = self._eso.count
         mode = int(msg.mode)
         if mode == self._mode:
             return

@@ -141,35 +141,17 @@ class GraphOptions:
     extra_params: dict[str, dict[str, Any]] = field(default_factory=dict)  # exe -> {key: value}
     nodes: Sequence[str] = ("sim", "mocap_ingest", "attitude_controller", "actuator_allocator",
                             "slot_manager", "mavlink_bridge")
-    #: nice value of the real-time chain (mocap -> controller -> allocator -> bridge -> board):
-    #: on a shared machine a 25 ms scheduling hiccup is a FAILSAFE (3 mocap frames), as on a
-    #: companion computer the chain would get real-time priority. 0 disables.
-    chain_nice: int = -10
-    #: SCHED_RR priority of the real-time chain when permitted (root / CAP_SYS_NICE), as a flight
-    #: computer runs its control loop; the kernel's RT throttling still leaves 5 % to the rest.
-    #: 0: normal scheduling with ``chain_nice`` only.
-    chain_rt_priority: int = 20
+    #: Every process runs at normal scheduling by default: the graph is lean enough that the
+    #: design's limits (3-frame stale failsafe, 200 ms watchdogs) hold without priorities.
+    #: A vehicle computer may still give the flight chain (mocap -> controller -> allocator ->
+    #: bridge) real-time priority: ``chain_rt_priority`` > 0 runs those processes (and the sim,
+    #: which stands in for hardware, 10 above) at SCHED_RR when permitted (root / CAP_SYS_NICE).
+    #: It is never needed by the demo or the tests (``scripts/demo --realtime`` turns it on).
+    chain_rt_priority: int = 0
+    #: nice value of the flight chain (negative: more CPU share; needs privileges); 0: normal
+    chain_nice: int = 0
     #: nice value of the other processes (slot manager, recorder, scenario runner)
-    other_nice: int = -5
-
-
-def overload_params(load_per_core: float, threshold: float = 1.0,
-                    stale_frames: int = 12) -> dict[str, dict[str, Any]]:
-    """Parameter changes for a machine so loaded that processes wait > 25 ms for a CPU.
-
-    The controller's failsafe (no fresh state for 3 mocap frames = 25 ms) is right for a flight
-    computer, but on a shared machine at several runnable processes per core a simulated flight
-    would end in FAILSAFE because of the scheduler, not the vehicle. Above ``threshold`` runnable
-    processes per core (before the demo starts its own) the stale limits (controller failsafe, mocap_ingest's stale flag) are raised
-    to 12 frames (100 ms at 120 Hz) and the allocator's wrench watchdog to 150 ms; the caller
-    says so and records it.
-    """
-    if load_per_core <= threshold:
-        return {}
-    return {"attitude_controller": {"failsafe.stale_frames": stale_frames},
-            "mocap_ingest": {"health.stale_frames": stale_frames},
-            "actuator_allocator": {"wrench_timeout_s": max(0.15, stale_frames / 80.0)},
-            "sim": {"board.watchdog_timeout_s": max(0.2, stale_frames / 60.0)}}
+    other_nice: int = 0
 
 
 class Graph:
@@ -226,6 +208,32 @@ class Graph:
         for a, b in (remaps or {}).items():
             args += ["-r", f"{a}:={b}"]
         return args
+
+    def safety_limits(self) -> dict[str, Any]:
+        """The failsafe and watchdog limits this graph runs with (config files + overrides), for
+        the run record: the demo flies at the design's limits, never relaxed ones."""
+        import yaml
+
+        def value(exe: str, key: str) -> Any:
+            over = self.opts.extra_params.get(exe, {})
+            if key in over:
+                return over[key]
+            for f in (self.config / f"{exe}.yaml", self.config / "ductopus.yaml"):
+                if not f.is_file():
+                    continue
+                for entry in (yaml.safe_load(f.read_text()) or {}).values():
+                    node: Any = (entry or {}).get("ros__parameters", {})
+                    for part in key.split("."):
+                        node = node.get(part) if isinstance(node, dict) else None
+                    if node is not None:
+                        return node
+            return None
+
+        return {"controller failsafe.stale_frames": value("attitude_controller",
+                                                          "failsafe.stale_frames"),
+                "mocap_ingest health.stale_frames": value("mocap_ingest", "health.stale_frames"),
+                "allocator wrench_timeout_s": value("actuator_allocator", "wrench_timeout_s"),
+                "board watchdog_timeout_s": value("sim", "board.watchdog_timeout_s")}
 
     def node_params(self) -> dict[str, tuple[dict[str, Any], dict[str, str]]]:
         p = self.ports
@@ -290,15 +298,14 @@ class Graph:
             # slot manager: below the flight chain, above everything else on the machine
             # the simulated world (vehicle, Motive, board: separate hardware in reality, never
             # held up by our software) one level above the flight software
-            rt = max(self.opts.chain_rt_priority - 10, 0) if exe not in chain else (
+            rt = 0 if exe not in chain or not self.opts.chain_rt_priority else (
                 self.opts.chain_rt_priority + 10 if exe == "sim" else self.opts.chain_rt_priority)
             self.procs.append(Proc(exe, self.command(exe), self.logs / f"{exe}.log", self.env,
                                    nice=nice, rt_priority=rt).start())
         if self.opts.record:
             self.procs.append(Proc("bag_record", self.recorder_command(),
                                    self.logs / "bag_record.log", self.env,
-                                   nice=self.opts.other_nice,
-                                   rt_priority=max(self.opts.chain_rt_priority - 10, 0)).start())
+                                   nice=self.opts.other_nice).start())
         deadline = time.monotonic() + settle_s
         while time.monotonic() < deadline:
             self.check_alive()
@@ -314,8 +321,7 @@ class Graph:
                      timeout_s: float | None = None) -> int:
         """Run scenario_runner to its end (output echoed and kept in logs/scenario_runner.log)."""
         runner = Proc("scenario_runner", self.runner_command(scenario, extra),
-                      self.logs / "scenario_runner.log", self.env, nice=self.opts.other_nice,
-                      rt_priority=max(self.opts.chain_rt_priority - 10, 0))
+                      self.logs / "scenario_runner.log", self.env, nice=self.opts.other_nice)
         runner.start()
         pos = 0
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
@@ -370,21 +376,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="output folder (created)")
     ap.add_argument("--namespace", default="")
     ap.add_argument("--no-plots", action="store_true")
+    ap.add_argument("--realtime", action="store_true",
+                    help="run the flight chain and the sim at SCHED_RR (needs root or "
+                         "CAP_SYS_NICE); off by default: normal scheduling")
     opts = ap.parse_args(argv)
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
     say = lambda s: print(f"[demo] {s}", flush=True)  # noqa: E731
     load = os.getloadavg()[0] / (os.cpu_count() or 1)
-    # Seven Python processes plus the recorder share this computer with the simulated vehicle:
-    # even on a quiet 2-core machine a single 25 ms gap in the state stream (3 frames) was seen to
-    # end the take-off in FAILSAFE. The simulated run therefore always uses the relaxed limits
-    # (said and recorded); the 3-frame default stays in config/ for the flight computer.
-    extra = overload_params(load, threshold=-1.0, stale_frames=12 if load <= 4.0 else 30)
-    if extra:
-        say(f"WARNING: simulated run on a shared computer ({load:.1f} runnable processes per core): "
-            f"the stale-state failsafe is relaxed for this run: {extra}")
-    graph = Graph(GraphOptions(out_dir=out, namespace=opts.namespace, extra_params=extra))
-    (out / "run.json").write_text(json.dumps({"load_per_core": load, "overrides": extra}))
+    graph = Graph(GraphOptions(out_dir=out, namespace=opts.namespace,
+                               chain_rt_priority=20 if opts.realtime else 0))
+    limits = graph.safety_limits()
+    scheduling = "SCHED_RR (flight chain and sim)" if opts.realtime else "normal (no priorities)"
+    (out / "run.json").write_text(json.dumps(
+        {"load_per_core_at_start": load, "scheduling": scheduling, "safety_limits": limits,
+         "overrides": graph.opts.extra_params}, indent=2))
+    say(f"scheduling: {scheduling}; safety limits as configured: " +
+        ", ".join(f"{k} {v}" for k, v in limits.items()))
     say(f"output folder {out}")
     say(f"ROS_DOMAIN_ID={graph.env.get('ROS_DOMAIN_ID', '0')} "
         f"ROS_AUTOMATIC_DISCOVERY_RANGE={graph.env.get('ROS_AUTOMATIC_DISCOVERY_RANGE')}")
