@@ -40,11 +40,8 @@ def test_two_namespaced_vehicles_in_one_sim_do_not_cross_talk(peer, procs, tmp_p
         procs += [
             NodeProcess("mocap_ingest", namespace=ns, log_dir=tmp_path, params_files=[CONFIG / "mocap_ingest.yaml"],
                         params={"source": "topic"}).start(),
-            # ten processes on two cores: a 25 ms scheduling gap must not end the hover in
-            # FAILSAFE - this test is about namespaces (the failsafe has tests of its own)
             NodeProcess("attitude_controller", namespace=ns,
-                        params_files=[CONFIG / "attitude_controller.yaml"],
-                        params={"failsafe.stale_frames": 12}).start(),
+                        params_files=[CONFIG / "attitude_controller.yaml"]).start(),
             NodeProcess("actuator_allocator", namespace=ns,
                         params_files=[CONFIG / "actuator_allocator.yaml"]).start(),
             NodeProcess("slot_manager", namespace=ns, params_files=[CONFIG / "slot_manager.yaml"],

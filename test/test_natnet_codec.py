@@ -13,13 +13,13 @@ from ductopus_ros.core.natnet_client import NatNetClient, NatNetClientConfig
 from ductopus_ros.core.natnet_server import MotiveServer
 
 REPO = Path(__file__).resolve().parents[1]
-TESTDATA = REPO.parent / "shared" / "testdata" / "natnet"
+TESTDATA = Path(__file__).resolve().parent / "data" / "natnet"   # see its README.md
 F32 = 1e-7          # relative precision of the float32 values on the wire
 
 
 def packet(name: str) -> bytes:
     path = TESTDATA / name
-    assert path.is_file(), f"missing real Motive capture {path} (shared/ must sit beside the repo)"
+    assert path.is_file(), f"missing real Motive capture {path} (test data of the repository)"
     return path.read_bytes()
 
 

@@ -21,7 +21,7 @@ from ductopus_ros.core.mocap_pipeline import ned_to_motive
 from test_mocap_process import (ANGLE_TOL_RAD, RATE_HZ, Streamer, diag_values, euler_err,
                                 start_node, wait_diag, wobble)
 
-TESTDATA = Path(__file__).resolve().parents[2] / "shared" / "testdata" / "natnet"
+TESTDATA = Path(__file__).resolve().parent / "data" / "natnet"   # see its README.md
 CODEC_PACKETS = 100_000
 LIVE_PACKETS = 12_000
 LIVE_RATE_PPS = 4_000          # paced so the kernel socket buffer does not overflow
@@ -31,7 +31,9 @@ LIVE_CHUNK = 1_000
 def seed_packets(body_id: int = 1) -> list[tuple[bytes, N.Version]]:
     """Valid packets of every kind and version, to mutate."""
     seeds: list[tuple[bytes, N.Version]] = []
-    for name in sorted(TESTDATA.glob("*.bin")):
+    captures = sorted(TESTDATA.glob("*.bin"))
+    assert len(captures) == 4, f"expected the 4 real Motive captures in {TESTDATA}, found {captures}"
+    for name in captures:
         seeds.append((name.read_bytes(), N.NATNET_3_0))
     for v in N.SUPPORTED_VERSIONS:
         for fn in (1, 77, 10_000):

@@ -153,9 +153,8 @@ def test_arm_and_kill_switches_reach_the_real_attitude_controller(peer, procs):
     wrench = peer.collect(WrenchStamped, names.WRENCH, names.QOS_STREAM)
     lost = peer.collect(Bool, names.PILOT_LOST, names.QOS_LATCHED)
     state = StateStream(peer)
-    # a generous stale limit: the test's Python state stream may jitter on a busy machine
     ctrl = NodeProcess("attitude_controller", params_files=[CONFIG / "attitude_controller.yaml"],
-                       params={"failsafe.stale_frames": 120, "failsafe.pilot_lost_s": 1.0})
+                       params={"failsafe.pilot_lost_s": 1.0})
     procs.append(ctrl.start())
     ctrl.wait_discoverable(peer)
     node = start_teleop(peer, procs)

@@ -2,7 +2,7 @@
 
 Clean-room implementation from the public protocol description (NatNet SDK documentation and its
 published depacketisation sample), checked against real Motive 3.0 captures
-(``shared/testdata/natnet``). No rclpy, no sockets: bytes in, typed records out, and back.
+(``test/data/natnet``). No rclpy, no sockets: bytes in, typed records out, and back.
 
 Wire format (all little endian). Every UDP datagram is one packet::
 
