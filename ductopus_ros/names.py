@@ -76,6 +76,15 @@ QOS_LATCHED = QoSProfile(
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
+#: Streams read in batches by a consumer that drains them periodically (the scenario runner):
+#: best effort like the publisher, but the reader keeps the last 64 samples between drains.
+QOS_STREAM_BATCH = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=64,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
 #: Which QoS each topic uses, so tests and the recorder can look it up.
 TOPIC_QOS = {
     MOCAP_POSE: QOS_SENSOR,

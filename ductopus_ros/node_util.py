@@ -209,7 +209,9 @@ def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None =
                 print(f"[ERROR] {exc}", file=sys.stderr)
                 raise _StartupFailed(2) from exc
         if executor is None:
-            executor = SingleThreadedExecutor()
+            # rclpy's signal handling (KeyboardInterrupt out of the spin) with the lean executor
+            executor = LeanExecutor(stop) if os.environ.get("DUCTOPUS_EXECUTOR", "lean") == "lean" \
+                else SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
         if not isinstance(executor, LeanExecutor) and robust and nodes:

@@ -242,7 +242,11 @@ def _write_replay_bag(path: Path, duration_s: float) -> tuple[Path, int]:
 
 
 def _rate(times: list[float]) -> float:
-    return (len(times) - 1) / (times[-1] - times[0])
+    """Send rate from the median gap: a player that was held up for a moment catches up in a burst
+    (as rosbag2's does), which skews a mean over a short window but not the median gap."""
+    import numpy as np
+
+    return 1.0 / float(np.median(np.diff(times)))
 
 
 class Stamped:

@@ -82,6 +82,11 @@ def resolve_scenario(arg: str) -> Path:
     return p
 
 
+def _stamp_s(stamp: Any) -> float:
+    """builtin_interfaces/Time -> seconds."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
 class Runner:
     """The ROS side: publishers, subscribers, service clients, the setpoint timer."""
 
@@ -123,14 +128,20 @@ class Runner:
         self.thrust_on = False
         self.load_mass_kg = 0.0
 
+        from ..lean_executor import polled
+
         self.pub_sp = node.create_publisher(AttitudeSetpoint, N.SETPOINT, N.QOS_RELIABLE)
         self.pub_ev = node.create_publisher(String, N.SCENARIO_EVENT, N.QOS_RELIABLE)
-        node.create_subscription(AttitudeState, N.STATE, self._on_state, N.QOS_STREAM)
-        node.create_subscription(AttitudeState, N.SIM_TRUE_STATE, self._on_truth, N.QOS_STREAM)
-        node.create_subscription(ActuatorCommand, N.ACTUATORS, self._on_act, N.QOS_STREAM)
+        # The 100-240 Hz streams are drained in batches by the setpoint timer (each sample with
+        # its own stamp), not one wake-up per sample: the runner shares the vehicle's computer.
+        self._streams = [polled(node, AttitudeState, N.STATE, N.QOS_STREAM_BATCH, self._on_state),
+                         polled(node, AttitudeState, N.SIM_TRUE_STATE, N.QOS_STREAM_BATCH,
+                                self._on_truth),
+                         polled(node, ActuatorCommand, N.ACTUATORS, N.QOS_STREAM_BATCH,
+                                self._on_act),
+                         polled(node, EsoState, N.ESO, N.QOS_STREAM_BATCH, self._on_eso)]
         node.create_subscription(SlotArray, N.SLOT_STATE, self._on_slots, N.QOS_LATCHED)
         node.create_subscription(SlotArray, N.SIM_LOADS, self._on_loads, N.QOS_LATCHED)
-        node.create_subscription(EsoState, N.ESO, self._on_eso, N.QOS_STREAM)
         self.cli_arm = node.create_client(SetBool, N.ARM)
         self.cli_slot = node.create_client(SetSlot, N.SLOT_SET)
         self.cli_attach = node.create_client(AttachLoad, N.SIM_ATTACH_LOAD)
@@ -141,22 +152,27 @@ class Runner:
     def now(self) -> float:
         return self.node.get_clock().now().nanoseconds * 1e-9
 
+    def drain(self) -> None:
+        """Take every sample the streams queued since the last drain (their callbacks log them)."""
+        for stream in self._streams:
+            stream.latest()
+
     def _on_state(self, msg: Any) -> None:
-        t = self.now()
+        t = _stamp_s(msg.header.stamp)      # capture time, on our clock
         with self.lock:
             self.latest_state = msg
             self.log.att_t.append(t)
             self.log.att.append((msg.roll, msg.pitch, msg.yaw))
 
     def _on_truth(self, msg: Any) -> None:
-        t = self.now()
+        t = _stamp_s(msg.header.stamp)
         with self.lock:
             self.latest_truth = msg
             self.log.truth_t.append(t)
             self.log.truth.append((msg.roll, msg.pitch, msg.yaw))
 
     def _on_act(self, msg: Any) -> None:
-        t = self.now()
+        t = _stamp_s(msg.header.stamp)
         with self.lock:
             self.log.vane_t.append(t)
             self.log.vane.append((msg.torque_achieved.x, msg.torque_achieved.y))
@@ -176,7 +192,7 @@ class Runner:
     def _on_eso(self, msg: Any) -> None:
         with self.lock:
             if not self.eso_modes or self.eso_modes[-1][1] != msg.mode:
-                self.eso_modes.append((self.now(), int(msg.mode)))
+                self.eso_modes.append((_stamp_s(msg.header.stamp), int(msg.mode)))
             self.latest_eso = msg
 
     # --- setpoints -------------------------------------------------------------------------
@@ -184,6 +200,7 @@ class Runner:
         return self.vehicle.body.mass_kg + self.load_mass_kg
 
     def _publish_setpoint(self) -> None:
+        self.drain()
         with self.lock:
             ref = S.Reference(self.ref.roll, self.ref.pitch, self.ref.yaw, self.ref.altitude_m,
                               self.ref.climb_rate_m_s)
@@ -637,8 +654,9 @@ class Flight:
 
 def main(argv: list[str] | None = None) -> int:
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.utilities import remove_ros_args
+
+    from ..lean_executor import LeanExecutor
 
     args_all = list(sys.argv if argv is None else argv)
     ap = argparse.ArgumentParser(prog="scenario_runner", description=__doc__.split("\n\n")[0])
@@ -674,7 +692,7 @@ def main(argv: list[str] | None = None) -> int:
     node = rclpy.create_node("scenario_runner")
     out = lambda s: print(s, flush=True)  # noqa: E731
     runner = Runner(node, sc, vehicle, opts.measure, out)
-    executor = SingleThreadedExecutor()
+    executor = LeanExecutor()
     executor.add_node(node)
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
