@@ -179,3 +179,21 @@ def test_normalize_rejects_zero_and_nan():
         F.quat_normalize([0, 0, 0, 0])
     with pytest.raises(ValueError):
         F.quat_normalize([float("nan"), 0, 0, 1])
+
+
+def test_float_conversions_equal_the_numpy_ones_to_1e_15_and_reject_a_zero_quaternion():
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        p, q = rng.normal(size=3) * 3.0, rng.normal(size=4)
+        for axis, numpy_fn in (("y", F.ned_to_motive_yup), ("z", F.ned_to_motive_zup)):
+            (pa, qa), (pb, qb) = numpy_fn(p, q), F.ned_to_motive_f(p, q, axis)
+            assert np.max(np.abs(pa - pb)) < 1e-14 and np.max(np.abs(qa - qb)) < 1e-15
+        (pa, qa), (pb, qb) = F.ned_frd_to_enu_flu(p, q), F.ned_frd_to_enu_flu_f(p, q)
+        assert np.max(np.abs(pa - pb)) < 1e-14 and np.max(np.abs(qa - qb)) < 1e-15
+    # a hand-worked case: NED (1, 2, 3) is Motive Y-up (1, -3, 2); yaw 90 deg about down is
+    # a turn about Motive -Y
+    pos, qm = F.ned_to_motive_f((1.0, 2.0, 3.0), F.quat_from_euler_zyx(0.0, 0.0, math.pi / 2))
+    assert pos == (1.0, -3.0, 2.0)
+    assert np.allclose(qm, [math.sqrt(0.5), 0.0, -math.sqrt(0.5), 0.0], atol=1e-15)
+    with pytest.raises(ValueError):
+        F.ned_to_motive_f((0, 0, 0), (0, 0, 0, 0))

@@ -116,6 +116,7 @@ class BoardStandin:
         self.last_gcs_heartbeat: float | None = None
         self._last_seq: dict[tuple[int, int], int] = {}
         self._next: dict[str, float] = {}
+        self._telemetry_next = -math.inf   # wall time the next telemetry message is due
         self._now = 0.0
 
     # --- addressing ---------------------------------------------------------------------------
@@ -123,6 +124,11 @@ class BoardStandin:
     def local_port(self) -> int:
         """Local UDP/TCP port (bind ``udpin:127.0.0.1:0`` and hand this port to the bridge)."""
         return self.conn.port.getsockname()[1]
+
+    def fileno(self) -> int | None:
+        """File descriptor to wait on for incoming frames (select), or None if there is none."""
+        fd = getattr(self.conn, "fd", None)
+        return fd if isinstance(fd, int) and fd >= 0 else None
 
     @property
     def last_target_s(self) -> float | None:
@@ -261,6 +267,11 @@ class BoardStandin:
             return True
         return False
 
+    def telemetry_due(self, wall_s: float | None = None) -> bool:
+        """True if :meth:`send_telemetry` would send something now (wall clock, monotonic): the
+        caller can skip gathering its arguments on the other steps."""
+        return (time.monotonic() if wall_s is None else wall_s) >= self._telemetry_next
+
     def send_telemetry(self, now_s: float, *, roll: float, pitch: float, yaw: float,
                        rates_frd: Sequence[float], battery_voltage: float, battery_current: float,
                        magnet_duty: Sequence[float], armed: bool,
@@ -290,6 +301,12 @@ class BoardStandin:
                                                     float(pitch), float(yaw), r[0], r[1], r[2]))
         if self._due("servo", self.rates.servo_output_hz, wall):
             self._send(self._servo_output(now_s, magnet_duty))
+        r = self.rates
+        self._telemetry_next = min(
+            (self._next.get(name, -math.inf) for name, hz in (
+                ("heartbeat", r.heartbeat_hz), ("sys_status", r.sys_status_hz),
+                ("attitude", r.attitude_hz), ("servo", r.servo_output_hz)) if hz > 0),
+            default=math.inf)
 
     def _servo_output(self, now_s: float, magnet_duty: Sequence[float]) -> Any:
         raw = [UINT16_MAX] * 16

@@ -237,3 +237,63 @@ def vec_flu_to_frd(v: ArrayLike) -> np.ndarray:
 
 vec_ned_to_enu = vec_enu_to_ned   # the swap is its own inverse
 vec_frd_to_flu = vec_flu_to_frd
+
+
+# --- the same conversions on plain floats (per-frame paths of the simulator) -----------------
+# numpy's call overhead on 3- and 4-vectors costs more than the arithmetic; these give the
+# results of the functions above (same products, in the same order) as tuples of floats.
+
+def _qmul_f(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _unit_f(q: ArrayLike) -> tuple[float, float, float, float]:
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-9:
+        raise ValueError(f"cannot normalise quaternion {[w, x, y, z]}: norm {n}")
+    return (w / n, x / n, y / n, z / n)
+
+
+def _conj_f(q: np.ndarray) -> tuple[float, float, float, float]:
+    return (float(q[0]), -float(q[1]), -float(q[2]), -float(q[3]))
+
+
+def _tuple_f(q: np.ndarray) -> tuple[float, float, float, float]:
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
+
+# _change(conj(Q), q, conj(Q)) = conj(Q) q Q: (left, right) factors per up axis
+_QF_NED_TO_MOTIVE = {"y": (_conj_f(_Q_MOTIVE_YUP_TO_NED), _tuple_f(_Q_MOTIVE_YUP_TO_NED)),
+                     "z": (_conj_f(_Q_MOTIVE_ZUP_TO_NED), _tuple_f(_Q_MOTIVE_ZUP_TO_NED))}
+_PT_NED_TO_MOTIVE = {"y": tuple(tuple(float(c) for c in row) for row in _P_MOTIVE_YUP_TO_NED.T),
+                     "z": tuple(tuple(float(c) for c in row) for row in _P_MOTIVE_ZUP_TO_NED.T)}
+_QF_NED_TO_ENU = _conj_f(_Q_ENU_TO_NED)
+_QF_FLU_TO_FRD = _tuple_f(_Q_FLU_TO_FRD)   # conj(conj(Q)): the body side of _change
+
+
+def _rows_f(m: tuple, p: ArrayLike) -> tuple[float, float, float]:
+    x, y, z = (float(c) for c in p)
+    return tuple(r[0] * x + r[1] * y + r[2] * z for r in m)  # type: ignore[return-value]
+
+
+def ned_to_motive_f(position: ArrayLike, q_ned_frd: ArrayLike, up_axis: str = "y"
+                    ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """:func:`ned_to_motive_yup` (``up_axis`` "y") or :func:`ned_to_motive_zup` ("z") on floats:
+    (Motive position, Motive quaternion (w, x, y, z))."""
+    left, right = _QF_NED_TO_MOTIVE[up_axis]
+    return (_rows_f(_PT_NED_TO_MOTIVE[up_axis], position),
+            _qmul_f(_qmul_f(left, _unit_f(q_ned_frd)), right))
+
+
+_PT_ENU_TO_NED = tuple(tuple(float(c) for c in row) for row in _P_ENU_TO_NED.T)
+
+
+def ned_frd_to_enu_flu_f(position: ArrayLike, q_ned_frd: ArrayLike
+                         ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """:func:`ned_frd_to_enu_flu` on floats."""
+    return (_rows_f(_PT_ENU_TO_NED, position),
+            _qmul_f(_qmul_f(_QF_NED_TO_ENU, _unit_f(q_ned_frd)), _QF_FLU_TO_FRD))

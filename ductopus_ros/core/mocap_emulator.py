@@ -132,6 +132,15 @@ class MocapEmulator:
         ready.sort(key=lambda f: f.arrival_time_s)
         return ready
 
+    def next_arrival_s(self) -> float:
+        """Earliest time the next frame can arrive: a queued frame's arrival, else the next
+        capture plus the minimum latency (a lower bound: jitter may make it later)."""
+        t = self.next_capture_s + self.params.latency_s
+        for f in self._queue:
+            if f.arrival_time_s < t:
+                t = f.arrival_time_s
+        return t
+
     @property
     def pending(self) -> int:
         return len(self._queue)

@@ -111,6 +111,10 @@ class MotiveServer:
         self.command_port: int = self._cmd.getsockname()[1]
         self.data_port: int = self._data.getsockname()[1]
 
+    def fileno(self) -> int:
+        """The command socket's descriptor, to wait on for requests (select)."""
+        return self._cmd.fileno()
+
     # --- clock ---------------------------------------------------------------------------
     def ticks_now(self) -> int:
         """This server's high-resolution clock now (ticks at ``clock_frequency_hz``)."""

@@ -15,13 +15,26 @@ The same attitude_controller / actuator_allocator / slot_manager run against it 
 * time: real-time pacing with ``real_time_factor``, or ``lockstep`` (advance one control period
   when the command for the previous one arrived); `/clock` with ``clock.publish``;
 * services: `sim/attach_load` (a person hands a load to one or two slots), `sim/reset`.
+
+Real time runs on a thread of its own (:meth:`SimNode._realtime_loop`), not on an executor timer:
+it sleeps to absolute monotonic deadlines — the next mocap frame's arrival, the next truth sample,
+at most ``pacing_period_s`` — or until a MAVLink / NatNet command packet arrives (``select`` on
+the sockets), then steps the physics up to the wall clock in one batch, serves the sockets and
+publishes what is due. An rclpy timer at 500 Hz cost a wait-set rebuild per wake-up, which was
+most of the node's CPU. The executor only serves services, parameters, ros-mode subscriptions,
+lockstep and the 1 Hz diagnostics; one lock keeps its callbacks and the thread apart. SIGINT and
+SIGTERM only set a flag (node_util ``robust``); the thread is stopped and joined before the
+node's sockets close.
 """
 from __future__ import annotations
 
 import argparse
 import math
+import select
 import sys
+import threading
 import time
+import traceback
 from typing import Any
 
 from builtin_interfaces.msg import Time as TimeMsg
@@ -45,7 +58,7 @@ from ..core.mocap_emulator import MocapFrame
 from ..core.payloads import MAGNETISED_DUTY
 from ..core.simulator import ActuatorDemand, SimConfig, SimNodeParams, Simulator
 from ..node_util import declare_dataclass, declare_vehicle, diagnostic_status, publish_diagnostics
-from ..node_util import read_dataclass, run, run_nodes
+from ..node_util import read_dataclass, run_nodes
 
 _OK, _WARN = 0, 1
 #: Node parameters applied at once; every other node parameter needs a restart.
@@ -75,6 +88,12 @@ class SimNode(Node):
         self.p: SimNodeParams = declare_dataclass(self, SimNodeParams)
         self.add_on_set_parameters_callback(self._on_params)
         p = self.p
+        # the real-time thread and the executor's callbacks both touch the simulator
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        #: set when the real-time thread died on an exception (main() then exits with 1)
+        self.thread_error: str | None = None
         self.sim = self._make_sim()
         # Stamps: simulated time on /clock, else wall time at start + simulated time.
         self._origin_s = 0.0 if p.clock.publish else time.time()
@@ -106,6 +125,8 @@ class SimNode(Node):
         self.loads_pub = self.create_publisher(SlotArray, names.SIM_LOADS, names.QOS_LATCHED)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
         self.clock_pub = self.create_publisher(Clock, names.CLOCK, 10) if p.clock.publish else None
+        self._clock_msg = Clock()
+        self._sub_counts: dict[Any, tuple[bool, float]] = {}
         self.status_pub = None
         self.board = None
         self._board_frames = 0
@@ -135,7 +156,8 @@ class SimNode(Node):
             self.create_timer(watch, self._lockstep_watch)
             self._lockstep_step()
         else:
-            self.create_timer(p.pacing_period_s, self._pace)
+            self._thread = threading.Thread(target=self._realtime_loop, name="sim-realtime",
+                                            daemon=True)
         self._publish_loads("start")
         self.get_logger().info(
             f"sim up: physics {self.cfg.physics.rate_hz:.0f} Hz, mocap {self.cfg.mocap.rate_hz:.0f} Hz, "
@@ -143,6 +165,8 @@ class SimNode(Node):
             f"{', /clock' if p.clock.publish else ''}{', truth on state' if p.publish_state else ''}"
             f", start {'hovering' if self.cfg.initial.hovering else 'at rest'} at "
             f"{self.sim.true_state().altitude_m:.2f} m")
+        if self._thread is not None:
+            self._thread.start()
 
     # --- construction ------------------------------------------------------------------------
     def _make_sim(self) -> Simulator:
@@ -206,17 +230,22 @@ class SimNode(Node):
         except P.ParameterError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         if mine:
-            self.p = new_p
-            self._truth_period = 1.0 / new_p.truth_rate_hz
-            # keep the pacing continuous across a real-time-factor change
-            self._wall_start = time.monotonic()
-            self._sim_start = self.sim.time()
+            with self._lock:
+                self.p = new_p
+                self._truth_period = 1.0 / new_p.truth_rate_hz
+                # keep the pacing continuous across a real-time-factor change
+                self._wall_start = time.monotonic()
+                self._sim_start = self.sim.time()
         if sims:
             self.cfg = new_cfg      # applied on the next sim/reset
         return SetParametersResult(successful=True)
 
     # --- inputs ------------------------------------------------------------------------------
     def _on_actuators(self, msg: ActuatorCommand) -> None:
+        with self._lock:
+            self._apply_actuators(msg)
+
+    def _apply_actuators(self, msg: ActuatorCommand) -> None:
         self.commands_received += 1
         gated = False
         if self.p.lockstep:
@@ -245,13 +274,14 @@ class SimNode(Node):
             self._lockstep_step()
 
     def _on_magnets(self, msg: MagnetCommand) -> None:
-        self.magnet_commands += 1
-        bad = self.sim.set_magnets(list(msg.duty))
-        if bad:
-            self.get_logger().warning(f"magnet command {msg.sequence}: {bad} non-finite duties "
-                                      "ignored (those slots keep their duty)")
-        self._handle_events()
-        self._publish_loads(f"magnets {[round(float(d), 2) for d in msg.duty]}")
+        with self._lock:
+            self.magnet_commands += 1
+            bad = self.sim.set_magnets(list(msg.duty))
+            if bad:
+                self.get_logger().warning(f"magnet command {msg.sequence}: {bad} non-finite "
+                                          "duties ignored (those slots keep their duty)")
+            self._handle_events()
+            self._publish_loads(f"magnets {[round(float(d), 2) for d in msg.duty]}")
 
     def _poll_board(self) -> bool:
         """mavlink mode: apply what the board stand-in drives; True if a new actuator target came."""
@@ -273,33 +303,92 @@ class SimNode(Node):
         return new
 
     # --- time --------------------------------------------------------------------------------
-    def _pace(self) -> None:
-        """Real-time pacing: advance to wall-elapsed x real_time_factor, in control-size chunks."""
+    def _realtime_loop(self) -> None:
+        """The real-time thread: batch the physics up to the wall clock, serve the sockets,
+        publish what is due, sleep to the next deadline (see the module docstring).
+
+        The board and Motive's command port are read when their socket is readable and on each
+        ``pacing_period_s`` tick (the board's watchdog runs in its poll); wake-ups for a truth
+        sample or a mocap frame alone do not read them."""
+        mono = time.monotonic
+        next_tick = mono()
+        fds: list[int] = []
+        next_fds = -math.inf
+        serve = True
+        try:
+            while not self._stop.is_set():
+                with self._lock:
+                    self._pace(serve)
+                    wake_sim = self._next_output_s()
+                    wake = self._wall_start + (wake_sim - self._sim_start) / self.p.real_time_factor
+                    period = self.p.pacing_period_s
+                    now = mono()
+                    if now >= next_fds:       # a TCP board link may change its descriptor
+                        fds, next_fds = self._socket_fds(), now + 1.0
+                if serve:
+                    next_tick += period
+                    if next_tick <= now:      # late (a busy machine): no burst of catch-up ticks
+                        next_tick = now + period
+                timeout = min(next_tick, wake) - now
+                readable = False
+                if timeout > 0.0:
+                    if fds:
+                        readable = bool(select.select(fds, [], [], timeout)[0])
+                    else:
+                        self._stop.wait(timeout)
+                serve = readable or mono() >= next_tick
+        except Exception:  # noqa: BLE001 - reported, and the process exits with status 1
+            self.thread_error = traceback.format_exc()
+            self.get_logger().fatal(f"real-time thread failed, the simulation stopped:\n"
+                                    f"{self.thread_error}")
+            import os
+            import signal
+            os.kill(os.getpid(), signal.SIGTERM)   # node_util's handler: a clean shutdown
+
+    def _socket_fds(self) -> list[int]:
+        fds = []
+        for part in (self.board, self.natnet):
+            fd = part.fileno() if part is not None else None
+            if fd is not None and fd >= 0:
+                fds.append(fd)
+        return fds
+
+    def _next_output_s(self) -> float:
+        """Simulated time of the next output (a mocap frame's arrival or a truth sample), at
+        least half a physics step ahead (an output already due waits for the next step)."""
+        sim = self.sim
+        return max(min(sim.mocap.next_arrival_s(), self._next_truth), sim.time() + 0.5 * sim.dt_s)
+
+    def _pace(self, serve: bool = True) -> None:
+        """Real-time pacing: advance to wall-elapsed x real_time_factor in one batch, then (with
+        ``serve``) take what the board and Motive's command port received; publish what is due."""
+        sim = self.sim
         target = self._sim_start + (time.monotonic() - self._wall_start) * self.p.real_time_factor
-        behind = target - self.sim.time()
+        behind = target - sim.time()
         if behind > 0.25 * max(1.0, self.p.real_time_factor):
             # fell behind by more than 0.25 s of simulated time: drop the debt, don't spiral
             self.pacing_resets += 1
             self._wall_start = time.monotonic()
-            self._sim_start = self.sim.time()
+            self._sim_start = sim.time()
             if not self.p.clock.publish:
                 # stamps are wall time at start + simulated time: move the origin by the dropped
                 # debt so they keep matching the wall clock (mocap_ingest drops samples whose
                 # capture stamp is older than health.max_age_s)
-                self._origin_s = time.time() - self.sim.time()
-            target = self.sim.time() + self.sim.dt_s
-        dt = self.sim.dt_s
-        while self.sim.time() + 0.5 * dt < target:
+                self._origin_s = time.time() - sim.time()
+            target = sim.time() + sim.dt_s
+        n = int((target - sim.time()) / sim.dt_s + 0.5)
+        if n > 0:
+            trips = sim.watchdog_trips
+            sim.advance(n)
+            if sim.watchdog_trips != trips:
+                self.get_logger().warning(
+                    f"t = {sim.time():.3f} s: no actuator command for "
+                    f"{self.p.board.watchdog_timeout_s:.3f} s: watchdog stopped the rotors")
+        if serve:
             self._poll_board()
             if self.natnet is not None:
                 self.natnet.poll()
-            n = max(1, min(int((target - self.sim.time()) / dt + 0.5), int(0.005 / dt + 0.5)))
-            trips = self.sim.watchdog_trips
-            self.sim.advance(n)
-            if self.sim.watchdog_trips != trips:
-                self.get_logger().warning(
-                    f"t = {self.sim.time():.3f} s: no actuator command for "
-                    f"{self.p.board.watchdog_timeout_s:.3f} s: watchdog stopped the rotors")
+        if n > 0:
             self._after_advance()
 
     def _lockstep_step(self) -> None:
@@ -341,7 +430,7 @@ class SimNode(Node):
         sim = self.sim
         now = sim.time()
         if self.clock_pub is not None:
-            c = Clock()
+            c = self._clock_msg
             _to_time(c.clock, now)
             self.clock_pub.publish(c)
         for frame in sim.pop_mocap():
@@ -352,10 +441,10 @@ class SimNode(Node):
         if self.status_pub is not None and now + 1e-9 >= self._next_status:
             self._next_status = now + 1.0 / self.p.board.status_rate_hz
             self._publish_status()
-        if self.board is not None:
-            st = sim.true_state()
-            self.board.send_telemetry(now, roll=st.roll, pitch=st.pitch, yaw=st.yaw,
-                                      rates_frd=tuple(st.body_rate_frd),
+        if self.board is not None and self.board.telemetry_due():
+            _, _, q, w = sim.kinematics()
+            roll, pitch, yaw = F.euler_zyx_from_quat(q)
+            self.board.send_telemetry(now, roll=roll, pitch=pitch, yaw=yaw, rates_frd=w,
                                       battery_voltage=sim.battery_voltage_v,
                                       battery_current=sim.battery_current_a,
                                       magnet_duty=sim.payloads.magnets.commanded,
@@ -374,31 +463,39 @@ class SimNode(Node):
             self._publish_loads(f"{ev.load.mass_kg * 1e3:.0f} g load fell from slot "
                                 f"{'+'.join(map(str, ev.load.slots))}: {ev.reason}")
 
+    def _subscribed(self, pub: Any) -> bool:
+        """Whether ``pub`` has subscribers, asked of rcl at most every 0.2 s wall (the query costs
+        more than the rest of a truth sample): a new subscriber may miss up to 0.2 s."""
+        now = time.monotonic()
+        cached = self._sub_counts.get(pub)
+        if cached is None or now >= cached[1]:
+            cached = (pub.get_subscription_count() > 0, now + 0.2)
+            self._sub_counts[pub] = cached
+        return cached[0]
+
     def _publish_frame(self, frame: MocapFrame) -> None:
         stamp = self._stamp(frame.capture_time_s)
         # (conversion and publishing cost CPU in lockstep: skipped while nobody subscribes)
-        if frame.tracking_valid and self.pose_pub.get_subscription_count() > 0:
-            p_enu, q_enu = F.ned_frd_to_enu_flu(frame.position_ned, frame.q_ned_frd)
+        if frame.tracking_valid and self._subscribed(self.pose_pub):
+            p_enu, q_enu = F.ned_frd_to_enu_flu_f(frame.position_ned, frame.q_ned_frd)
             msg = PoseStamped()
             msg.header.frame_id = "world"
             _to_time(msg.header.stamp, stamp)
-            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in p_enu)
+            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = p_enu
             o = msg.pose.orientation
-            o.w, o.x, o.y, o.z = (float(v) for v in q_enu)
+            o.w, o.x, o.y, o.z = q_enu
             self.pose_pub.publish(msg)
             self.poses_published += 1
             if not self.p.publish_state:
                 self._state_stamp_awaited = max(self._state_stamp_awaited or 0.0, stamp)
         if self.natnet is not None:
-            n = self.p.natnet
-            conv = F.ned_to_motive_yup if n.up_axis == "y" else F.ned_to_motive_zup
-            pos, q = conv(frame.position_ned, frame.q_ned_frd)
+            pos, q = F.ned_to_motive_f(frame.position_ned, frame.q_ned_frd, self.p.natnet.up_axis)
             # Motive's pipeline delay, expressed on the server's (wall) clock
             delay_wall = (frame.arrival_time_s - frame.capture_time_s) / max(
                 self.p.real_time_factor, 1e-6)
             mid = self.natnet.ticks_at(time.monotonic() - delay_wall)
-            self.natnet.send_frame(frame.frame_number, frame.capture_time_s, tuple(pos),
-                                   (float(q[1]), float(q[2]), float(q[3]), float(q[0])),
+            self.natnet.send_frame(frame.frame_number, frame.capture_time_s, pos,
+                                   (q[1], q[2], q[3], q[0]),
                                    frame.tracking_valid, mean_error_m=frame.mean_error_m,
                                    mid_exposure_ticks=mid)
             self.natnet_frames += 1
@@ -419,7 +516,7 @@ class SimNode(Node):
         msg.position.x, msg.position.y, msg.position.z = p
         msg.velocity.x, msg.velocity.y, msg.velocity.z = v
         msg.frame_number = self._truth_count
-        if self.truth_pub.get_subscription_count() > 0:
+        if self._subscribed(self.truth_pub):
             self.truth_pub.publish(msg)
         if self.p.publish_state:
             self.state_pub.publish(msg)
@@ -479,6 +576,10 @@ class SimNode(Node):
         self.loads_pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:
+        with self._lock:
+            self._publish_diagnostics_locked()
+
+    def _publish_diagnostics_locked(self) -> None:
         sim = self.sim
         wall, t_sim = time.monotonic(), sim.time()
         w0, s0 = self._diag_prev
@@ -507,6 +608,10 @@ class SimNode(Node):
 
     # --- services ----------------------------------------------------------------------------
     def _on_attach(self, req: AttachLoad.Request, res: AttachLoad.Response) -> AttachLoad.Response:
+        with self._lock:
+            return self._attach(req, res)
+
+    def _attach(self, req: AttachLoad.Request, res: AttachLoad.Response) -> AttachLoad.Response:
         slots = [int(k) for k in req.slots]
         r = self.sim.attach_load(slots, float(req.mass))
         res.success = bool(r.success)
@@ -521,6 +626,10 @@ class SimNode(Node):
         return res
 
     def _on_reset(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            return self._reset(res)
+
+    def _reset(self, res: Trigger.Response) -> Trigger.Response:
         self.sim = self._make_sim()
         self._next_truth = 0.0
         self._next_status = 0.0
@@ -537,6 +646,12 @@ class SimNode(Node):
         return res
 
     def close(self) -> None:
+        """Stop and join the real-time thread, then close the sockets (run() calls this before
+        the node is destroyed, so the thread never publishes through a destroyed node)."""
+        self._stop.set()
+        if self._thread is not None and self._thread.is_alive() and \
+                self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
         for part in (self.natnet, self.board):
             if part is not None:
                 try:
@@ -559,11 +674,25 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument("--vehicles", nargs="+", default=[], metavar="NS",
                         help="simulate one vehicle per namespace in this process")
     opts = parser.parse_args(remove_ros_args(argv)[1:])
-    if not opts.vehicles:
-        return run(SimNode, args=argv)
     if len(set(opts.vehicles)) != len(opts.vehicles):
         parser.error(f"--vehicles: each namespace once, got {opts.vehicles}")
-    return run_nodes([lambda ns=ns: SimNode(namespace=ns) for ns in opts.vehicles], args=argv)
+    made: list[SimNode] = []
+
+    def factory(ns: str | None) -> SimNode:
+        node = SimNode(namespace=ns)
+        made.append(node)
+        return node
+
+    # robust: SIGINT/SIGTERM set a flag and the spin returns between callbacks. rclpy's default
+    # handling raised KeyboardInterrupt wherever the main thread was, and where that was inside
+    # a finaliser (rclpy's Future.__del__, run after every timer callback) Python swallowed it
+    # ("Exception ignored in: Future.__del__") while rclpy had already shut the context down:
+    # the next publish raised and the sim exited with status 1.
+    code = run_nodes([lambda ns=ns: factory(ns) for ns in (opts.vehicles or [None])], args=argv,
+                     robust=True)
+    if code == 0 and any(n.thread_error for n in made):
+        code = 1
+    return code
 
 
 if __name__ == "__main__":
