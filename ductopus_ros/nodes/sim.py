@@ -684,10 +684,11 @@ def main(args: list[str] | None = None) -> int:
         return node
 
     # robust: SIGINT/SIGTERM set a flag and the spin returns between callbacks. rclpy's default
-    # handling raised KeyboardInterrupt wherever the main thread was, and where that was inside
-    # a finaliser (rclpy's Future.__del__, run after every timer callback) Python swallowed it
-    # ("Exception ignored in: Future.__del__") while rclpy had already shut the context down:
-    # the next publish raised and the sim exited with status 1.
+    # handling raises KeyboardInterrupt at whatever bytecode the main thread is running; landing
+    # inside a finaliser (rclpy's Future.__del__, run after every callback) it is swallowed
+    # ("Exception ignored in: Future.__del__"), landing inside pybind11's conversion of a taken
+    # message it becomes "RuntimeError: Unable to convert call argument" out of spin: exit 1
+    # (reproduced: 1 of 40 SIGINTs with a 200 Hz command stream; 0 of 40 with this).
     code = run_nodes([lambda ns=ns: factory(ns) for ns in (opts.vehicles or [None])], args=argv,
                      robust=True)
     if code == 0 and any(n.thread_error for n in made):
