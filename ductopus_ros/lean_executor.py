@@ -57,11 +57,13 @@ class PolledSubscription(Generic[M]):
     Under :class:`LeanExecutor` the subscription is not in the wait set; :meth:`latest` takes
     every queued sample (keep-last QoS: at most ``depth``) and returns the newest one seen so far.
     Under any other executor the callback stores each sample as it is dispatched, so
-    :meth:`latest` behaves the same.
+    :meth:`latest` behaves the same. ``on_sample(msg, info)`` sees every sample taken, with its
+    rmw message info (``info["source_timestamp"]``: when the publisher wrote it, ns on the
+    system clock - a drained sample's arrival time is not known).
     """
 
     def __init__(self, node: Node, msg_type: type[M], topic: str, qos: Any,
-                 on_sample: Callable[[M], None] | None = None) -> None:
+                 on_sample: Callable[[M, dict], None] | None = None) -> None:
         self._msg: M | None = None
         self._count = 0
         self._on_sample = on_sample
@@ -69,11 +71,11 @@ class PolledSubscription(Generic[M]):
             msg_type, topic, self._store, qos)
         setattr(self.subscription, _POLLED_ATTR, True)
 
-    def _store(self, msg: M) -> None:
+    def _store(self, msg: M, info: dict | None = None) -> None:
         self._msg = msg
         self._count += 1
         if self._on_sample is not None:
-            self._on_sample(msg)
+            self._on_sample(msg, info or {})
 
     @property
     def count(self) -> int:
@@ -89,14 +91,14 @@ class PolledSubscription(Generic[M]):
                     taken = sub.handle.take_message(sub.msg_type, sub.raw)
                     if taken is None:
                         break
-                    self._store(taken[0])
+                    self._store(*taken)
         except InvalidHandle:
             pass   # destroyed during shutdown: keep the last sample
         return self._msg
 
 
 def polled(node: Node, msg_type: type[M], topic: str, qos: Any,
-           on_sample: Callable[[M], None] | None = None) -> PolledSubscription[M]:
+           on_sample: Callable[[M, dict], None] | None = None) -> PolledSubscription[M]:
     """Subscribe to ``topic`` without waking the executor per sample (see PolledSubscription)."""
     return PolledSubscription(node, msg_type, topic, qos, on_sample)
 
@@ -241,18 +243,21 @@ class LeanExecutor(SingleThreadedExecutor):
 
     def _dispatch(self, ws: Any) -> None:
         subs, timers, services = self._subs, self._timers, self._services
-        if timers:
-            ready = ws.get_ready_entities("timer")
-            if ready:
-                for t in timers:
-                    if t.handle.pointer in ready and t.handle.is_timer_ready():
-                        self._run_timer(t)
+        # Data before timers: after a stall both a message and a timer may be ready, and a
+        # timer that judges the data's freshness (the controller's stale-state failsafe) must
+        # see the message that is already here. A timer the callback restarted is not ready any
+        # more (is_timer_ready is asked right before it runs).
+        timers_ready = ws.get_ready_entities("timer") if timers else ()
         if subs:
             ready = ws.get_ready_entities("subscription")
             if ready:
                 for s in subs:
                     if s.handle.pointer in ready:
                         self._run_subscription(s)
+        if timers_ready:
+            for t in timers:
+                if t.handle.pointer in timers_ready and t.handle.is_timer_ready():
+                    self._run_timer(t)
         if services:
             ready = ws.get_ready_entities("service")
             if ready:

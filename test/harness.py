@@ -257,12 +257,21 @@ class Collector:
 
     def wait_for(self, predicate: Callable[[Any], bool], timeout: float = 10.0,
                  what: str = "a matching message") -> Any:
+        """The first message (oldest first) that satisfies ``predicate``, waiting up to
+        ``timeout``. Each poll looks only at the messages that came since the previous one: a
+        rescan of every message every 5 ms starved the peer's own executor on long streams."""
+        scanned = 0
+
         def find() -> Any:
+            nonlocal scanned
             with self._lock:
-                for m in self.messages:
-                    if predicate(m):
-                        return m
+                new = self.messages[scanned:]
+            for m in new:
+                if predicate(m):
+                    return m
+            scanned += len(new)
             return None
+
         return wait_until(find, timeout, 0.005, f"{what} on {self.sub.topic_name}")
 
 

@@ -62,6 +62,8 @@ from ..node_util import read_dataclass, run_nodes
 
 _OK, _WARN = 0, 1
 #: Node parameters applied at once; every other node parameter needs a restart.
+#: lockstep, before the first command answered: wall time between unanswered steps
+_LOCKSTEP_STARTUP_RETRY_S = 0.05
 _LIVE_KEYS = ("real_time_factor", "publish_state", "truth_rate_hz", "lockstep_timeout_s",
               "board.status_rate_hz")
 
@@ -148,6 +150,7 @@ class SimNode(Node):
         self._wall_start = time.monotonic()
         self._sim_start = self.sim.time()
         self._awaiting_since: float | None = None
+        self._lockstep_answered = False     # a command has answered a lockstep state
         self._awaited_stamp: float | None = None
         if p.lockstep:
             # event-driven: each arriving command steps; this timer only handles the timeout
@@ -271,6 +274,7 @@ class SimNode(Node):
                 f"(rotor {list(msg.rotor_speed)}, vanes {list(msg.vane_angle)})",
                 throttle_duration_sec=2.0)
         if gated:
+            self._lockstep_answered = True
             self._lockstep_step()
 
     def _on_magnets(self, msg: MagnetCommand) -> None:
@@ -411,10 +415,19 @@ class SimNode(Node):
             self.natnet.poll()
         if self.board is not None and self._poll_board():
             # mavlink mode: the actuator target for the last step came over the link
+            self._lockstep_answered = True
             self._lockstep_step()
             return
         since = self._awaiting_since
-        if since is not None and time.monotonic() - since > self.p.lockstep_timeout_s:
+        # Until the first command answers, the state may have gone out before the controller
+        # had matched (best effort, nobody to hear it): step again soon rather than after the
+        # full timeout, so the graph's start-up is not stalled by seconds.
+        timeout = self.p.lockstep_timeout_s if self._lockstep_answered else min(
+            self.p.lockstep_timeout_s, _LOCKSTEP_STARTUP_RETRY_S)
+        if since is not None and time.monotonic() - since > timeout:
+            if not self._lockstep_answered:
+                self._lockstep_step()
+                return
             self.lockstep_timeouts += 1
             self.get_logger().warning(
                 f"lockstep: no command answering t = {self._awaited_stamp} within "

@@ -82,11 +82,6 @@ def resolve_scenario(arg: str) -> Path:
     return p
 
 
-def _stamp_s(stamp: Any) -> float:
-    """builtin_interfaces/Time -> seconds."""
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
 class Runner:
     """The ROS side: publishers, subscribers, service clients, the setpoint timer."""
 
@@ -132,8 +127,10 @@ class Runner:
 
         self.pub_sp = node.create_publisher(AttitudeSetpoint, N.SETPOINT, N.QOS_RELIABLE)
         self.pub_ev = node.create_publisher(String, N.SCENARIO_EVENT, N.QOS_RELIABLE)
-        # The 100-240 Hz streams are drained in batches by the setpoint timer (each sample with
-        # its own stamp), not one wake-up per sample: the runner shares the vehicle's computer.
+        # The 100-240 Hz streams are drained in batches by the setpoint timer, not one wake-up
+        # per sample (the runner shares the vehicle's computer); each sample is timed by when
+        # its reception by DDS in this process (system clock), i.e. its arrival time.
+        self._sim_time = bool(node.get_parameter("use_sim_time").value)
         self._streams = [polled(node, AttitudeState, N.STATE, N.QOS_STREAM_BATCH, self._on_state),
                          polled(node, AttitudeState, N.SIM_TRUE_STATE, N.QOS_STREAM_BATCH,
                                 self._on_truth),
@@ -157,22 +154,27 @@ class Runner:
         for stream in self._streams:
             stream.latest()
 
-    def _on_state(self, msg: Any) -> None:
-        t = _stamp_s(msg.header.stamp)      # capture time, on our clock
+    def _sample_time(self, info: dict) -> float:
+        """When the sample reached this process (DDS reception time, else its source time)."""
+        ts = info.get("received_timestamp") or info.get("source_timestamp")
+        return self.now() if self._sim_time or not ts else ts * 1e-9
+
+    def _on_state(self, msg: Any, info: dict) -> None:
+        t = self._sample_time(info)
         with self.lock:
             self.latest_state = msg
             self.log.att_t.append(t)
             self.log.att.append((msg.roll, msg.pitch, msg.yaw))
 
-    def _on_truth(self, msg: Any) -> None:
-        t = _stamp_s(msg.header.stamp)
+    def _on_truth(self, msg: Any, info: dict) -> None:
+        t = self._sample_time(info)
         with self.lock:
             self.latest_truth = msg
             self.log.truth_t.append(t)
             self.log.truth.append((msg.roll, msg.pitch, msg.yaw))
 
-    def _on_act(self, msg: Any) -> None:
-        t = _stamp_s(msg.header.stamp)
+    def _on_act(self, msg: Any, info: dict) -> None:
+        t = self._sample_time(info)
         with self.lock:
             self.log.vane_t.append(t)
             self.log.vane.append((msg.torque_achieved.x, msg.torque_achieved.y))
@@ -189,10 +191,10 @@ class Runner:
         with self.lock:
             self.latest_loads = msg
 
-    def _on_eso(self, msg: Any) -> None:
+    def _on_eso(self, msg: Any, info: dict) -> None:
         with self.lock:
             if not self.eso_modes or self.eso_modes[-1][1] != msg.mode:
-                self.eso_modes.append((_stamp_s(msg.header.stamp), int(msg.mode)))
+                self.eso_modes.append((self._sample_time(info), int(msg.mode)))
             self.latest_eso = msg
 
     # --- setpoints -------------------------------------------------------------------------
