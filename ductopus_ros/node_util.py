@@ -162,6 +162,22 @@ def _make_robust_executor(stop: threading.Event):
     return LeanExecutor(stop)
 
 
+def freeze_startup_objects() -> None:
+    """Move everything allocated so far (modules, rclpy, numpy, the node) out of the garbage
+    collector's reach.
+
+    A full (generation 2) collection walks every tracked object: ~37 000 in a node process,
+    18-26 ms here, holding the GIL - long enough for a 120 Hz mocap stream to miss the 25 ms
+    stale-state limit when it lands in the sim, mocap_ingest or the controller (seen as a 29 ms
+    gap in a demo flight). Frozen objects are never collected (they live as long as the process
+    anyway), so later collections only walk what was allocated since.
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 class _StartupFailed(Exception):
     def __init__(self, code: int) -> None:
         super().__init__(code)
@@ -214,6 +230,7 @@ def run_nodes(node_factories: list[Callable[[], Node]], args: list[str] | None =
                 else SingleThreadedExecutor()
         for node in nodes:
             executor.add_node(node)
+        freeze_startup_objects()
         if not isinstance(executor, LeanExecutor) and robust and nodes:
             kind = ("rclpy EventsExecutor" if isinstance(executor, RobustEventsExecutor)
                     else "rclpy SingleThreadedExecutor")

@@ -696,6 +696,9 @@ def main(argv: list[str] | None = None) -> int:
     runner = Runner(node, sc, vehicle, opts.measure, out)
     executor = LeanExecutor()
     executor.add_node(node)
+    from ..node_util import freeze_startup_objects
+
+    freeze_startup_objects()
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
     code = 1
