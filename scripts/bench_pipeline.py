@@ -22,10 +22,10 @@ Where the time goes: send -> state published (mocap_ingest), state -> command st
 actuator frames at the board is compared with the control period.
 
 With ``--composed`` (default on) the same four node classes also run in one process under one
-executor (``ductopus_ros.tools.composed``), as a component container would. The chain gets the
-real-time priority a flight computer would give it (as in scripts/demo) when permitted.
+executor (``ductopus_ros.tools.composed``), as a component container would. Every process runs
+at normal scheduling, and the controller is armed (disarmed it answers at 10 Hz only).
 
-Goals (issue 9): p99 <= 2 ms; gap p99 <= period + 0.5 ms. The last line of stdout is a JSON
+Goals: p99 <= 2 ms; gap p99 <= period + 0.5 ms. The last line of stdout is a JSON
 summary that scripts/bench collects.
 """
 from __future__ import annotations
@@ -192,6 +192,35 @@ def analyse(ends: Ends, cmd: dict[int, float], states: list[tuple[float, float]]
             "actuator_frames": int(t_arr.size), "matched": len(lat)}
 
 
+def arm_controller(namespace: str = "", timeout_s: float = 30.0) -> None:
+    """Arm attitude_controller (control/arm) once it has a fresh state; raise if it never does."""
+    import rclpy
+    from std_srvs.srv import SetBool
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("bench_pipeline_arm", namespace=namespace or None, context=ctx)
+    cli = node.create_client(SetBool, N.ARM)
+    deadline = time.monotonic() + timeout_s
+    reason = "control/arm not available"
+    try:
+        while time.monotonic() < deadline:
+            if not cli.wait_for_service(timeout_sec=1.0):
+                continue
+            fut = cli.call_async(SetBool.Request(data=True))
+            end = time.monotonic() + 5.0
+            while not fut.done() and time.monotonic() < end:
+                rclpy.spin_once(node, timeout_sec=0.05)
+            if fut.done() and fut.result().success:
+                return
+            reason = fut.result().message if fut.done() else "no answer within 5 s"
+            time.sleep(0.5)
+        raise RuntimeError(f"could not arm attitude_controller: {reason}")
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
 def run_case(out: Path, control_rate_hz: float, mocap_rate_hz: float, seconds: float,
              composed: bool) -> dict:
     import shutil
@@ -217,9 +246,11 @@ def run_case(out: Path, control_rate_hz: float, mocap_rate_hz: float, seconds: f
             graph.start(settle_s=0.5)
         rec = Proc("bag_record", [str(lib_dir() / "bag_record"), "-o", str(out / "bag"),
                                   N.STATE, N.ACTUATORS], graph.logs / "bag_record.log", graph.env,
-                   nice=opts.other_nice, rt_priority=max(opts.chain_rt_priority - 10, 0)).start()
+                   nice=opts.other_nice).start()
         procs.append(rec)
-        # wait for the chain to deliver actuator frames, then measure
+        # armed, the controller answers every state (disarmed it sends 10 Hz only); then wait
+        # for the chain to deliver actuator frames, and measure
+        arm_controller(graph.opts.namespace)
         deadline = time.monotonic() + 40.0
         while len(ends.arrivals) < 50 and time.monotonic() < deadline:
             time.sleep(0.1)
@@ -256,10 +287,7 @@ def main() -> int:
     ap.add_argument("--only-composed", action="store_true", help="skip the separate processes")
     opts = ap.parse_args()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    try:   # this process is Motive and the board: hardware, above the software under test
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(30))
-    except (OSError, AttributeError):
-        pass
+    # normal scheduling for everything, this process (Motive and the board) included
     cases = [tuple(float(v) for v in c.split("x")) for c in opts.cases]
     variants = ([] if opts.only_composed else [False]) + ([] if opts.no_composed else [True])
     results = []
