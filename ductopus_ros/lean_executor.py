@@ -67,6 +67,7 @@ class PolledSubscription(Generic[M]):
         self._msg: M | None = None
         self._count = 0
         self._on_sample = on_sample
+        self._node = node
         self.subscription: Subscription = node.create_subscription(
             msg_type, topic, self._store, qos)
         setattr(self.subscription, _POLLED_ATTR, True)
@@ -76,6 +77,15 @@ class PolledSubscription(Generic[M]):
         self._count += 1
         if self._on_sample is not None:
             self._on_sample(msg, info or {})
+
+    def set_waking(self, waking: bool) -> None:
+        """Switch between dispatching each sample as it comes (waking) and on-demand takes."""
+        if waking == (not _is_polled(self.subscription)):
+            return
+        setattr(self.subscription, _POLLED_ATTR, not waking)
+        executor = self._node.executor
+        if executor is not None:
+            executor.wake()        # the lean executor rebuilds its wait set
 
     @property
     def count(self) -> int:

@@ -135,6 +135,33 @@ def test_arm_accepted_with_state_streaming_and_commands_trace_the_state(peer, gr
         stream.stop()
 
 
+def test_commands_at_the_idle_rate_on_the_ground_and_one_per_state_plus_ticks_when_armed(
+        peer, graph) -> None:
+    # The lean schedule: disarmed, control/wrench at scheduling.idle_rate_hz (10 Hz) although
+    # states stream at 120 Hz; armed, a command for every state and a predict-only tick when no
+    # state came for one 5 ms period: 2 per state period at 120 Hz (240 Hz), never 320.
+    from geometry_msgs.msg import WrenchStamped
+    wrench = peer.collect(WrenchStamped, names.WRENCH, names.QOS_STREAM)
+    _, _, acts, esos, sp_pub = graph
+    stream = StateStream(peer).start()
+    try:
+        wrench.wait_count(5, 10)
+        n0, t0 = len(wrench), time.monotonic()
+        wait_until(lambda: time.monotonic() - t0 > 3.0, 5, 0.05, "3 s on the ground")
+        ground_hz = (len(wrench) - n0) / (time.monotonic() - t0)
+        assert 7.0 <= ground_hz <= 13.0, f"{ground_hz:.1f} Hz of wrenches on the ground"
+        _arm(peer, esos)
+        acts.wait_for(lambda m: m.armed, 10, "armed command")
+        n0, t0 = len(wrench), time.monotonic()
+        wait_until(lambda: time.monotonic() - t0 > 3.0, 5, 0.05, "3 s armed")
+        armed_hz = (len(wrench) - n0) / (time.monotonic() - t0)
+        # (best effort on a shared box: the test's own subscriber may miss a few)
+        assert 190.0 <= armed_hz <= 260.0, f"{armed_hz:.1f} Hz of wrenches armed"
+    finally:
+        peer.call(SetBool, names.ARM, SetBool.Request(data=False))
+        stream.stop()
+
+
 def test_stopping_the_state_stream_enters_failsafe_within_the_configured_frames(peer, graph) -> None:
     _, _, acts, esos, sp_pub = graph
     stream = StateStream(peer).start()
@@ -263,8 +290,9 @@ def _controller_diag(diag, since: int, predicate, timeout: float, what: str) -> 
 def test_sample_age_is_measured_from_the_stamps_and_foreign_clocks_are_counted(peer, graph) -> None:
     # The controller corrects its observer at each sample's capture instant: the age it uses is
     # its ROS clock minus the header stamp. States stamped 20 ms in the past read as ~20 ms old
-    # (plus the DDS hop); stamps 1000 s off (another clock: a host without clock sync, sim time
-    # against system time) are counted and the message's own age field (6 ms) is used instead.
+    # (plus the DDS hop and, on the ground, the wait for the idle tick); stamps 1000 s off (another
+    # clock: a host without clock sync, sim time against system time) are counted and the
+    # message's own age field (6 ms) is used instead.
     from diagnostic_msgs.msg import DiagnosticArray
     diag = peer.collect(DiagnosticArray, names.DIAGNOSTICS, 10)
     stream = StateStream(peer, stamp_age_s=0.020).start()
@@ -275,8 +303,13 @@ def test_sample_age_is_measured_from_the_stamps_and_foreign_clocks_are_counted(p
         assert kv["delay_compensation_max_ms"] == "50"
     finally:
         stream.stop()
-    late = StateStream(peer, stamp_age_s=1000.0, msg_age_s=0.006).start()
+    # another clock 1000 s ahead (the stamps stay newer than the ones seen so far, so the
+    # samples are accepted and the controller can be armed)
+    late = StateStream(peer, stamp_age_s=-1000.0, msg_age_s=0.006).start()
     try:
+        # armed, so that every state is stepped (on the ground the idle tick takes 10 a second):
+        # freshness works on the message's age too, so arming is accepted
+        _arm(peer, graph[3])
         since = len(diag.messages)
         # the diagnostics' age percentiles cover the last 2000 samples: wait until they are
         # dominated by the foreign-clock stream
@@ -284,6 +317,7 @@ def test_sample_age_is_measured_from_the_stamps_and_foreign_clocks_are_counted(p
                               40, "foreign-clock stamps counted")
         assert float(kv["sample_age_p50_ms"]) == pytest.approx(6.0, abs=0.01), kv
     finally:
+        peer.call(SetBool, names.ARM, SetBool.Request(data=False))
         late.stop()
     ctl = graph[0]
     assert ctl.running()

@@ -176,13 +176,15 @@ def test_mocap_pose_and_natnet_frames_decode_to_the_simulated_pose(peer, procs, 
 
 
 def test_closed_loop_hover_through_ros_in_lockstep_for_10s(peer, procs):
-    """sim (lockstep, truth on `state`, /clock, hovering start at 1 m, torque gusts of 5 mN m)
-    + attitude_controller + actuator_allocator on sim time, hover thrust: 10 s of simulated
-    hover must stay within 0.5 deg of level and +-3 cm of 1 m; then a 25 g load on an
-    unmagnetised slot is refused."""
+    """sim (lockstep, truth on `state`, /clock, on the ground, torque gusts of 5 mN m)
+    + attitude_controller + actuator_allocator on sim time: take-off with altitude hold to 1 m,
+    then 10 s of simulated hover must stay within 0.5 deg of level and +-3 cm of 1 m; then a
+    25 g load on an unmagnetised slot is refused. (From the ground: in lockstep the disarmed
+    controller's zero commands step the sim, so a vehicle started hovering falls before the
+    test can arm it - the test once passed only because a lost first state stalled the sim.)"""
     # a long lockstep timeout: on a loaded machine the sim waits for the controller instead of
     # stepping without it
-    sim = start(procs, peer, "sim", {**HOVERING, "lockstep": True, "publish_state": True,
+    sim = start(procs, peer, "sim", {"lockstep": True, "publish_state": True,
                                      "clock.publish": True, "gust.torque_std_n_m": 0.005,
                                      "lockstep_timeout_s": 5.0})
     sim_time = {"use_sim_time": True}
@@ -192,7 +194,8 @@ def test_closed_loop_hover_through_ros_in_lockstep_for_10s(peer, procs):
     commands = peer.collect(ActuatorCommand, names.ACTUATORS, names.QOS_STREAM)
 
     sp = AttitudeSetpoint()
-    sp.thrust_mode = AttitudeSetpoint.THRUST_DIRECT
+    sp.thrust_mode = AttitudeSetpoint.THRUST_ALTITUDE
+    sp.altitude = 1.0
     sp.thrust = V.hover_thrust_n
     pub = peer.publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
     wait_until(lambda: pub.get_subscription_count() > 0, 10, what="controller subscribed")
@@ -204,8 +207,11 @@ def test_closed_loop_hover_through_ros_in_lockstep_for_10s(peer, procs):
 
     def sim_t(m) -> float:
         return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-    armed = commands.wait_for(lambda m: m.armed, what="an armed actuator command")
-    t0 = armed.source_stamp.sec + armed.source_stamp.nanosec * 1e-9    # the state it answers
+    commands.wait_for(lambda m: m.armed, what="an armed actuator command")
+    # take-off: from the first sample within 2 cm of 1 m, 3 s of simulated settling
+    up = truth.wait_for(lambda m: abs(-m.position.z - 1.0) < 0.02, timeout=300,
+                        what="the take-off to 1 m")
+    t0 = sim_t(up) + 3.0
     truth.wait_for(lambda m: sim_t(m) > t0 + 10.0, timeout=300, what="10 s of simulated hover")
     hover = [m for m in list(truth.messages) if t0 <= sim_t(m) <= t0 + 10.0]
     # 200 Hz truth is best effort: a loaded test process loses some, the bounds below are the test

@@ -552,18 +552,22 @@ class AttitudeController:
             sp, roll=min(max(sp.roll, -t), t), pitch=min(max(sp.pitch, -t), t), yaw=wrap_pi(sp.yaw),
             thrust_n=min(max(sp.thrust_n, 0.0), self.config.thrust_max_n))
 
-    def observe(self, now_s: float, measurement: StateSample) -> bool:
+    def observe(self, now_s: float, measurement: StateSample,
+                arrival_s: float | None = None) -> bool:
         """Take a measurement without stepping the estimators; True if it was accepted.
 
         The node's light path on the ground (DISARMED, EMERGENCY): arming and the freshness check
         need every sample, but nothing is flown and :meth:`arm` re-initialises the estimators
         from the measurement, so they are stepped only at the node's idle rate. The next
         :meth:`step` given this same sample uses it without checking or re-timing it.
+        ``arrival_s`` (default ``now_s``): when the sample arrived, for a sample taken from a queue
+        later than it came.
         """
         if not math.isfinite(now_s) or not self._accept_measurement(measurement):
             return False
         self._last_meas = measurement
-        self._last_meas_arrival_s = now_s
+        arrival = now_s if arrival_s is None or not math.isfinite(arrival_s) else arrival_s
+        self._last_meas_arrival_s = min(arrival, now_s)
         self._observed = measurement
         return True
 

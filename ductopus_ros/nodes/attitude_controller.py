@@ -94,6 +94,7 @@ class AttitudeControllerNode(Node):
         self._published_at = -math.inf     # last control/wrench (idle-rate gating)
         self._flying = False
         self._full_rate = self._sim_time    # lockstep sims need a command every period
+        self._states_waking = True
         self._observed: tuple[StateSample, object] | None = None   # on the ground, not stepped
         self._source_stamp = None          # builtin_interfaces/Time of the state behind the output
         self._source_stamp_s = math.nan
@@ -112,7 +113,9 @@ class AttitudeControllerNode(Node):
         self.pub_wrench = self.create_publisher(WrenchStamped, names.WRENCH, names.QOS_STREAM)
         self.pub_eso = self.create_publisher(EsoState, names.ESO, names.QOS_STREAM)
         self.pub_diag = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, 10)
-        self.create_subscription(AttitudeState, names.STATE, self._on_state, names.QOS_STREAM)
+        # every state wakes the node while flying; on the ground the idle tick takes the newest
+        self._states = polled(self, AttitudeState, names.STATE, names.QOS_STREAM, self._on_state)
+        self._drained_at = -math.inf
         self.create_subscription(AttitudeSetpoint, names.SETPOINT, self._on_setpoint,
                                  names.QOS_RELIABLE)
         self._actuators = polled(self, ActuatorCommand, names.ACTUATORS, names.QOS_STREAM)
@@ -132,6 +135,7 @@ class AttitudeControllerNode(Node):
         else:
             self._timer = self.create_timer(self._tick_period_s(), self._tick)
         self._next_tick = time.monotonic() + self.sched.idle_period_s   # thread mode
+        self._set_tick_period()          # on the ground: states taken by the idle tick
         if self.sched.gc_control:
             gc.collect()
             gc.freeze()
@@ -201,18 +205,22 @@ class AttitudeControllerNode(Node):
         self._sample_age.add(age)
         return age
 
-    def _on_state(self, msg: AttitudeState) -> None:
+    def _on_state(self, msg: AttitudeState, info: dict) -> None:
         av, p, v = msg.angular_velocity, msg.position, msg.velocity
         stamp_s = _stamp_s(msg.header.stamp)
+        age = self._sample_age_s(stamp_s, msg.age)
         sample = StateSample(stamp_s, msg.roll, msg.pitch, msg.yaw,
                              (av.x, av.y, av.z), (p.x, p.y, p.z), (v.x, v.y, v.z),
-                             bool(msg.tracking_valid and not msg.stale),
-                             self._sample_age_s(stamp_s, msg.age))
+                             bool(msg.tracking_valid and not msg.stale), age)
         with self._lock:
             t0 = time.perf_counter()
             if self.core.mode not in _FLYING and not self._full_rate:
-                # on the ground: record it (freshness, arming); stepped at the next idle tick
-                if self.core.observe(self._now(), sample):
+                # on the ground: record it (freshness, arming); stepped at the next idle tick.
+                # Taken from the queue (info given), it came after the previous take, and its
+                # age says how long ago it was captured: it arrived no earlier than either.
+                now = self._now()
+                arrival = max(self._drained_at, now - age) if info else now
+                if self.core.observe(now, sample, arrival):
                     self._observed = (sample, msg.header.stamp)
                 return
             out = self.core.step(self._now(), sample, self._setpoint, self._achieved_fresh())
@@ -269,7 +277,10 @@ class AttitudeControllerNode(Node):
         return self.sched.period_s if self._flying or self._full_rate else self.sched.idle_period_s
 
     def _set_tick_period(self) -> None:
-        """Flying: ticks at rate_hz; on the ground: at idle_rate_hz (called on mode changes)."""
+        """Flying: ticks at rate_hz and every state wakes the node; on the ground: ticks at
+        idle_rate_hz, each taking the newest state (called on mode changes)."""
+        self._states_waking = self._flying or self._full_rate
+        self._states.set_waking(self._states_waking)
         period = self._tick_period_s()
         if self._timer is not None:
             self._timer.timer_period_ns = int(period * 1e9)
@@ -283,7 +294,14 @@ class AttitudeControllerNode(Node):
         else:
             self._next_tick = time.monotonic() + self.sched.period_s
 
+    def _drain_states(self) -> None:
+        """On the ground: take the newest queued state (the subscription does not wake us)."""
+        if not self._states_waking:
+            self._states.latest()
+            self._drained_at = self._now()
+
     def _tick(self) -> None:
+        self._drain_states()
         with self._lock:
             t0 = time.perf_counter()
             observed, self._observed = self._observed, None
@@ -408,6 +426,8 @@ class AttitudeControllerNode(Node):
 
     # --- services ---------------------------------------------------------------------------
     def _on_arm(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        if request.data:
+            self._drain_states()     # on the ground the newest state decides whether it is fresh
         with self._lock:
             now = self._now()
             if request.data:

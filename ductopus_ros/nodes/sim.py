@@ -62,7 +62,7 @@ from ..node_util import read_dataclass, run_nodes
 
 _OK, _WARN = 0, 1
 #: Node parameters applied at once; every other node parameter needs a restart.
-#: lockstep, before the first command answered: wall time between unanswered steps
+#: lockstep, before the first command answered: wall time between re-sends of the same instant
 _LOCKSTEP_STARTUP_RETRY_S = 0.05
 _LIVE_KEYS = ("real_time_factor", "publish_state", "truth_rate_hz", "lockstep_timeout_s",
               "board.status_rate_hz")
@@ -420,13 +420,15 @@ class SimNode(Node):
             return
         since = self._awaiting_since
         # Until the first command answers, the state may have gone out before the controller
-        # had matched (best effort, nobody to hear it): step again soon rather than after the
-        # full timeout, so the graph's start-up is not stalled by seconds.
+        # had matched (best effort, nobody to hear it): send the same instant again soon (clock
+        # and state, the physics does not advance) rather than stepping without an answer after
+        # the full timeout, so the graph's start-up is not stalled by seconds.
         timeout = self.p.lockstep_timeout_s if self._lockstep_answered else min(
             self.p.lockstep_timeout_s, _LOCKSTEP_STARTUP_RETRY_S)
         if since is not None and time.monotonic() - since > timeout:
             if not self._lockstep_answered:
-                self._lockstep_step()
+                self._republish_instant()
+                self._awaiting_since = time.monotonic()
                 return
             self.lockstep_timeouts += 1
             self.get_logger().warning(
@@ -438,6 +440,13 @@ class SimNode(Node):
     # --- outputs -----------------------------------------------------------------------------
     def _stamp(self, t_sim: float) -> float:
         return self._origin_s + t_sim
+
+    def _republish_instant(self) -> None:
+        """Lockstep start-up: publish the current instant's clock and state again."""
+        if self.clock_pub is not None:
+            self.clock_pub.publish(self._clock_msg)
+        if self.p.publish_state:
+            self.state_pub.publish(self._truth_msg)
 
     def _after_advance(self) -> None:
         sim = self.sim
