@@ -216,10 +216,14 @@ class AttitudeControllerNode(Node):
             t0 = time.perf_counter()
             if self.core.mode not in _FLYING and not self._full_rate:
                 # on the ground: record it (freshness, arming); stepped at the next idle tick.
-                # Taken from the queue (info given), it came after the previous take, and its
-                # age says how long ago it was captured: it arrived no earlier than either.
+                # Taken from the queue (info given), it arrived when DDS received it (system
+                # clock), and no earlier than the previous take.
                 now = self._now()
-                arrival = max(self._drained_at, now - age) if info else now
+                arrival = now
+                received_ns = info.get("received_timestamp") if info else None
+                if received_ns:
+                    waited = max(0.0, time.time() - received_ns * 1e-9)
+                    arrival = max(self._drained_at, now - waited)
                 if self.core.observe(now, sample, arrival):
                     self._observed = (sample, msg.header.stamp)
                 return
