@@ -113,6 +113,14 @@ def polled(node: Node, msg_type: type[M], topic: str, qos: Any,
     return PolledSubscription(node, msg_type, topic, qos, on_sample)
 
 
+def mark_polled(sub: Subscription) -> Subscription:
+    """Keep an existing subscription out of the lean executor's wait set: its owner takes its
+    samples itself (e.g. a recorder draining every topic on a timer). Other executors still
+    dispatch it; call before the executor spins, or wake it afterwards."""
+    setattr(sub, _POLLED_ATTR, True)
+    return sub
+
+
 def _is_polled(sub: Subscription) -> bool:
     return bool(getattr(sub, _POLLED_ATTR, False))
 

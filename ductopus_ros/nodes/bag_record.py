@@ -39,6 +39,7 @@ from rclpy.utilities import remove_ros_args
 
 from ductopus_ros.core import msg_definitions as md
 from ductopus_ros.core import rosbag2 as rb
+from ductopus_ros.lean_executor import mark_polled
 
 PRESETS = {"none": "none", "fastwrite": "none", "zstd_fast": "zstd", "zstd_small": "zstd",
            "zstd": "zstd"}
@@ -212,6 +213,10 @@ def writer_options(a: argparse.Namespace) -> rb.WriterOptions:
                             max_bag_duration_s=a.max_bag_duration)
 
 
+#: batched recording (not on sim time): every topic is drained this often
+DRAIN_PERIOD_S = 0.02
+
+
 class _Sink:
     """Per-topic raw callback: receive time now, publish time from the DDS source timestamp.
 
@@ -279,6 +284,13 @@ class BagRecorder(Node):
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(max(args.polling_interval, 10) / 1000.0, self._discover, clock=steady)
         self.create_timer(0.1, self.writer.poll, clock=steady)
+        # Not on sim time: every topic is drained in one pass every DRAIN_PERIOD_S instead of a
+        # wake-up per message (~1200 a second in the demo: most of the recorder's CPU); each
+        # message keeps its DDS reception time. The queues (>= subscription depth) hold far
+        # more than a period's worth. On sim time each message wakes the recorder as before.
+        self._batched = not args.use_sim_time
+        if self._batched:
+            self.create_timer(DRAIN_PERIOD_S, self._drain_all, clock=steady)
         self._discover()
         self.get_logger().info(f"Recording to {self.writer.dir} ...")
 
@@ -341,6 +353,8 @@ class BagRecorder(Node):
                 type_description_hash=type_hash))
             sink = _Sink(name, self._write, self._now)
             self.subs[name] = sink.sub = self.create_subscription(cls, name, sink, qos, raw=True)
+            if self._batched:
+                mark_polled(sink.sub)
             self.get_logger().info(f"Subscribed to topic '{name}' ({type_name})")
 
     def _write(self, topic: str, t_ns: int, data: bytes, pub_ns: int | None, seq: int = 0) -> None:
@@ -366,6 +380,24 @@ class BagRecorder(Node):
             self.errors += 1
             if self.errors < 5:
                 self.get_logger().error(f"write failed on {topic}: {exc}")
+
+    def _drain_all(self) -> None:
+        """The periodic pass over every topic (batched mode): take and write what came."""
+        for topic, sub in self.subs.items():
+            handle, msg_type = sub.handle, sub.msg_type
+            try:
+                with handle:
+                    while True:
+                        got = handle.take_message(msg_type, True)
+                        if got is None:
+                            break
+                        data, info = got
+                        self._write(topic, info.get("received_timestamp") or self._now(), data,
+                                    info.get("source_timestamp") or None,
+                                    info.get("publication_sequence_number", 0))
+            except RuntimeError as exc:       # a sample rclpy cannot take: count, go on
+                self.errors += 1
+                self.get_logger().error(f"{topic}: take failed: {exc}", throttle_duration_sec=2.0)
 
     def _drain_into_bag(self) -> int:
         """Take what DDS already received but the executor had not delivered (Ctrl-C)."""

@@ -116,6 +116,10 @@ class SimNode(Node):
         self.lockstep_timeouts = 0
         self.lockstep_superseded = 0
         self.pacing_resets = 0
+        # how late the real-time thread woke for its deadlines (s): a late sim is late hardware
+        from ..core.mocap_pipeline import LatencyStats
+        self.wake_late = LatencyStats(4096)
+        self.wake_late_max_s = 0.0
         self.poses_published = 0
         self.natnet_frames = 0
         self._diag_prev = (time.monotonic(), 0.0)
@@ -340,6 +344,11 @@ class SimNode(Node):
                         readable = bool(select.select(fds, [], [], timeout)[0])
                     else:
                         self._stop.wait(timeout)
+                    if not readable:
+                        late = mono() - (now + timeout)
+                        self.wake_late.add(late)
+                        if late > self.wake_late_max_s:
+                            self.wake_late_max_s = late
                 serve = readable or mono() >= next_tick
         except Exception:  # noqa: BLE001 - reported, and the process exits with status 1
             self.thread_error = traceback.format_exc()
@@ -618,7 +627,9 @@ class SimNode(Node):
             "watchdog_trips": sim.watchdog_trips, "lockstep_steps": self.lockstep_steps,
             "lockstep_timeouts": self.lockstep_timeouts,
             "lockstep_superseded": self.lockstep_superseded,
-            "pacing_resets": self.pacing_resets, "mocap_frames": m.frames_captured,
+            "pacing_resets": self.pacing_resets,
+            "thread_wake_late_p99_ms": f"{self.wake_late.percentiles((99.0,))[0] * 1e3:.2f}",
+            "thread_wake_late_max_ms": f"{self.wake_late_max_s * 1e3:.2f}", "mocap_frames": m.frames_captured,
             "mocap_dropped": m.frames_dropped, "mocap_untracked": m.frames_untracked,
             "poses_published": self.poses_published, "natnet_frames": self.natnet_frames,
             "battery_v": f"{sim.battery_voltage_v:.2f}", "last_event": self._last_event,
