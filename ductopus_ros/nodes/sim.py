@@ -120,6 +120,7 @@ class SimNode(Node):
         from ..core.mocap_pipeline import LatencyStats
         self.wake_late = LatencyStats(4096)
         self.wake_late_max_s = 0.0
+        self.wake_late_over_10ms = 0
         self.poses_published = 0
         self.natnet_frames = 0
         self._diag_prev = (time.monotonic(), 0.0)
@@ -349,6 +350,8 @@ class SimNode(Node):
                         self.wake_late.add(late)
                         if late > self.wake_late_max_s:
                             self.wake_late_max_s = late
+                        if late > 0.010:
+                            self.wake_late_over_10ms += 1
                 serve = readable or mono() >= next_tick
         except Exception:  # noqa: BLE001 - reported, and the process exits with status 1
             self.thread_error = traceback.format_exc()
@@ -629,7 +632,8 @@ class SimNode(Node):
             "lockstep_superseded": self.lockstep_superseded,
             "pacing_resets": self.pacing_resets,
             "thread_wake_late_p99_ms": f"{self.wake_late.percentiles((99.0,))[0] * 1e3:.2f}",
-            "thread_wake_late_max_ms": f"{self.wake_late_max_s * 1e3:.2f}", "mocap_frames": m.frames_captured,
+            "thread_wake_late_max_ms": f"{self.wake_late_max_s * 1e3:.2f}",
+            "thread_wake_late_over_10ms": self.wake_late_over_10ms, "mocap_frames": m.frames_captured,
             "mocap_dropped": m.frames_dropped, "mocap_untracked": m.frames_untracked,
             "poses_published": self.poses_published, "natnet_frames": self.natnet_frames,
             "battery_v": f"{sim.battery_voltage_v:.2f}", "last_event": self._last_event,
