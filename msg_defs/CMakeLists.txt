@@ -7,6 +7,18 @@ find_package(std_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
 find_package(builtin_interfaces REQUIRED)
 
+# -DDUCTOPUS_INTERFACES_PYTHON_ONLY=ON (scripts/setup with the PyPI-wheel ROS, which has rclpy
+# only): generate the C and Python types with the C typesupports (Fast DDS and introspection) but
+# not the C++ types and typesupports, half the build time. Every rosidl generator found above has
+# registered itself on this extension point; rosidl_generate_interfaces runs what is left.
+# Default OFF: a full ROS install gets everything (C++ nodes, rosbag2, ros2 topic).
+option(DUCTOPUS_INTERFACES_PYTHON_ONLY "generate only what rclpy needs (no C++ types/typesupports)" OFF)
+if(DUCTOPUS_INTERFACES_PYTHON_ONLY)
+  list(FILTER AMENT_EXTENSIONS_rosidl_generate_idl_interfaces EXCLUDE REGEX
+    "^rosidl_(generator_cpp|typesupport_cpp|typesupport_fastrtps_cpp|typesupport_introspection_cpp):")
+  message(STATUS "ductopus_interfaces: Python-only build, generators: ${AMENT_EXTENSIONS_rosidl_generate_idl_interfaces}")
+endif()
+
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/AttitudeState.msg"
   "msg/AttitudeSetpoint.msg"
