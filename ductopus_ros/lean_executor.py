@@ -300,16 +300,30 @@ class LeanExecutor(SingleThreadedExecutor):
                 self._run_waitables()
 
     def _run_waitables(self) -> None:
-        """The slow lane: a non-blocking look at the waitables (QoS events)."""
+        """The slow lane: a non-blocking look at the waitables (QoS events).
+
+        Each waitable is held (entered) while it is in the wait set, as rclpy's executor does:
+        a publisher destroyed by another thread meanwhile (a test peer's) frees its event
+        handles only afterwards - adding a freed handle crashed the process."""
         ws = self._ws_waitables
-        ws.clear_entities()
-        for w in self._waitables:
-            w.add_to_wait_set(ws)
-        ws.wait(0)
-        for w in self._waitables:
-            if w.is_ready(ws):
+        entered = []
+        try:
+            for w in self._waitables:
+                w.__enter__()
+                entered.append(w)
+            ws.clear_entities()
+            for w in entered:
+                w.add_to_wait_set(ws)
+            ws.wait(0)
+            ready = [w for w in entered if w.is_ready(ws)]
+            for w in ready:
                 self.callbacks += 1
                 _run_to_end(w.execute(w.take_data()))
+        except InvalidHandle:
+            self._dirty = True       # destroyed since the rebuild: rebuild and look again
+        finally:
+            for w in entered:
+                w.__exit__(None, None, None)
 
     def _run_subscription(self, sub: Subscription) -> None:
         try:

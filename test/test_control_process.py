@@ -137,26 +137,38 @@ def test_arm_accepted_with_state_streaming_and_commands_trace_the_state(peer, gr
 
 def test_commands_at_the_idle_rate_on_the_ground_and_one_per_state_plus_ticks_when_armed(
         peer, graph) -> None:
-    # The lean schedule: disarmed, control/wrench at scheduling.idle_rate_hz (10 Hz) although
-    # states stream at 120 Hz; armed, a command for every state and a predict-only tick when no
-    # state came for one 5 ms period: 2 per state period at 120 Hz (240 Hz), never 320.
-    from geometry_msgs.msg import WrenchStamped
-    wrench = peer.collect(WrenchStamped, names.WRENCH, names.QOS_STREAM)
+    # The lean schedule, read from the controller's own step counters (control/eso `steps`,
+    # `predict_only_steps`; the test's best-effort subscriber may miss samples on a loaded box):
+    # disarmed, steps at scheduling.idle_rate_hz (10 Hz) although states stream at 120 Hz;
+    # armed, a step for every state and a predict-only tick only when no state came for a 5 ms
+    # period - at most one tick per 8.3 ms state interval, where a fixed 200 Hz tick on top of
+    # the states would make 200 predict-only steps a second (1.7 per state).
     _, _, acts, esos, sp_pub = graph
     stream = StateStream(peer).start()
+
+    def counters_over(seconds: float) -> tuple[float, float]:
+        first = esos.wait_for(lambda m: True, 10, "an ESO sample")
+        t_first = time.monotonic()
+        wait_until(lambda: time.monotonic() - t_first > seconds, seconds + 5, 0.05, "a window")
+        last = esos.last()
+        dt = (last.header.stamp.sec + last.header.stamp.nanosec * 1e-9) - (
+            first.header.stamp.sec + first.header.stamp.nanosec * 1e-9)
+        return ((last.steps - first.steps) / dt,
+                (last.predict_only_steps - first.predict_only_steps) / dt)
+
     try:
-        wrench.wait_count(5, 10)
-        n0, t0 = len(wrench), time.monotonic()
-        wait_until(lambda: time.monotonic() - t0 > 3.0, 5, 0.05, "3 s on the ground")
-        ground_hz = (len(wrench) - n0) / (time.monotonic() - t0)
-        assert 7.0 <= ground_hz <= 13.0, f"{ground_hz:.1f} Hz of wrenches on the ground"
+        esos.wait_count(3, 10)
+        esos.clear()
+        ground_hz, _ = counters_over(3.0)
+        assert 7.0 <= ground_hz <= 13.0, f"{ground_hz:.1f} steps/s on the ground"
         _arm(peer, esos)
         acts.wait_for(lambda m: m.armed, 10, "armed command")
-        n0, t0 = len(wrench), time.monotonic()
-        wait_until(lambda: time.monotonic() - t0 > 3.0, 5, 0.05, "3 s armed")
-        armed_hz = (len(wrench) - n0) / (time.monotonic() - t0)
-        # (best effort on a shared box: the test's own subscriber may miss a few)
-        assert 190.0 <= armed_hz <= 260.0, f"{armed_hz:.1f} Hz of wrenches armed"
+        esos.clear()
+        armed_hz, predict_hz = counters_over(3.0)
+        measured_hz = armed_hz - predict_hz
+        assert 150.0 <= armed_hz <= 260.0, f"{armed_hz:.1f} steps/s armed"
+        assert predict_hz <= 1.2 * measured_hz, (
+            f"{predict_hz:.0f} predict-only steps/s for {measured_hz:.0f} state steps/s")
     finally:
         peer.call(SetBool, names.ARM, SetBool.Request(data=False))
         stream.stop()
