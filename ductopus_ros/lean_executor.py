@@ -165,6 +165,8 @@ class LeanExecutor(SingleThreadedExecutor):
     def wake(self) -> None:
         """Entities were created or destroyed (rclpy calls this): rebuild before the next wait."""
         self._dirty = True
+        if self._is_shutdown:
+            return
         try:
             self._wake_gc.trigger_guard_condition()
         except (InvalidHandle, RuntimeError):
@@ -385,4 +387,18 @@ class LeanExecutor(SingleThreadedExecutor):
     def shutdown(self, timeout_sec: float | None = None) -> bool:
         self.stop.set()
         self.wake()
-        return super().shutdown(timeout_sec)
+        done = super().shutdown(timeout_sec)
+        # Free our own rcl objects now, while the context is alive: left to the garbage
+        # collector they were finalised at interpreter exit, after rclpy's shutdown (a SIGSEGV
+        # on Ctrl-C, seen once in a full suite run).
+        for obj in (self._ws, self._ws_waitables, self._wake_gc):
+            if obj is not None:
+                try:
+                    obj.destroy_when_not_in_use()
+                except (InvalidHandle, RuntimeError, AttributeError):
+                    pass
+        self._ws = self._ws_waitables = None
+        self._handles, self._subs, self._timers, self._services = [], [], [], []
+        self._clients, self._guards, self._waitables = [], [], []
+        self._dirty = True
+        return done

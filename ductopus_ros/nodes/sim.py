@@ -121,6 +121,9 @@ class SimNode(Node):
         self.wake_late = LatencyStats(4096)
         self.wake_late_max_s = 0.0
         self.wake_late_over_10ms = 0
+        self.work_max_s = 0.0            # one iteration of the thread (physics batch, sockets)
+        self.work_over_10ms = 0
+        self._sect_max: dict[str, float] = {}
         self.poses_published = 0
         self.natnet_frames = 0
         self._diag_prev = (time.monotonic(), 0.0)
@@ -326,7 +329,11 @@ class SimNode(Node):
         serve = True
         try:
             while not self._stop.is_set():
+                t_work = mono()
                 with self._lock:
+                    t_locked = mono() - t_work
+                    if t_locked > self._sect_max.get("lock", 0.0):
+                        self._sect_max["lock"] = t_locked
                     self._pace(serve)
                     wake_sim = self._next_output_s()
                     wake = self._wall_start + (wake_sim - self._sim_start) / self.p.real_time_factor
@@ -334,6 +341,11 @@ class SimNode(Node):
                     now = mono()
                     if now >= next_fds:       # a TCP board link may change its descriptor
                         fds, next_fds = self._socket_fds(), now + 1.0
+                work = now - t_work
+                if work > self.work_max_s:
+                    self.work_max_s = work
+                if work > 0.010:
+                    self.work_over_10ms += 1
                 if serve:
                     next_tick += period
                     if next_tick <= now:      # late (a busy machine): no burst of catch-up ticks
@@ -379,6 +391,7 @@ class SimNode(Node):
         """Real-time pacing: advance to wall-elapsed x real_time_factor in one batch, then (with
         ``serve``) take what the board and Motive's command port received; publish what is due."""
         sim = self.sim
+        t0 = time.monotonic()
         target = self._sim_start + (time.monotonic() - self._wall_start) * self.p.real_time_factor
         behind = target - sim.time()
         if behind > 0.25 * max(1.0, self.p.real_time_factor):
@@ -400,12 +413,21 @@ class SimNode(Node):
                 self.get_logger().warning(
                     f"t = {sim.time():.3f} s: no actuator command for "
                     f"{self.p.board.watchdog_timeout_s:.3f} s: watchdog stopped the rotors")
+        t1 = time.monotonic()
         if serve:
             self._poll_board()
+            t2 = time.monotonic()
             if self.natnet is not None:
                 self.natnet.poll()
+        else:
+            t2 = t1
+        t3 = time.monotonic()
         if n > 0:
             self._after_advance()
+        t4 = time.monotonic()
+        for k, v in (("physics", t1 - t0), ("board", t2 - t1), ("natnet", t3 - t2), ("out", t4 - t3)):
+            if v > self._sect_max.get(k, 0.0):
+                self._sect_max[k] = v
 
     def _lockstep_step(self) -> None:
         if self.natnet is not None:
@@ -633,7 +655,10 @@ class SimNode(Node):
             "pacing_resets": self.pacing_resets,
             "thread_wake_late_p99_ms": f"{self.wake_late.percentiles((99.0,))[0] * 1e3:.2f}",
             "thread_wake_late_max_ms": f"{self.wake_late_max_s * 1e3:.2f}",
-            "thread_wake_late_over_10ms": self.wake_late_over_10ms, "mocap_frames": m.frames_captured,
+            "thread_wake_late_over_10ms": self.wake_late_over_10ms,
+            "thread_work_max_ms": f"{self.work_max_s * 1e3:.2f}",
+            "thread_work_over_10ms": self.work_over_10ms,
+            "thread_sections_max_ms": " ".join(f"{k}={v * 1e3:.1f}" for k, v in self._sect_max.items()), "mocap_frames": m.frames_captured,
             "mocap_dropped": m.frames_dropped, "mocap_untracked": m.frames_untracked,
             "poses_published": self.poses_published, "natnet_frames": self.natnet_frames,
             "battery_v": f"{sim.battery_voltage_v:.2f}", "last_event": self._last_event,

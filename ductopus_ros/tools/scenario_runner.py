@@ -139,6 +139,11 @@ class Runner:
                          polled(node, EsoState, N.ESO, N.QOS_STREAM_BATCH, self._on_eso)]
         node.create_subscription(SlotArray, N.SLOT_STATE, self._on_slots, N.QOS_LATCHED)
         node.create_subscription(SlotArray, N.SIM_LOADS, self._on_loads, N.QOS_LATCHED)
+        from ductopus_interfaces.msg import BoardStatus
+        self.latest_board: Any = None
+        node.create_subscription(BoardStatus, N.BOARD_STATUS,
+                                 lambda m: setattr(self, "latest_board", m),
+                                 N.TOPIC_QOS[N.BOARD_STATUS])
         self.cli_arm = node.create_client(SetBool, N.ARM)
         self.cli_slot = node.create_client(SetSlot, N.SLOT_SET)
         self.cli_attach = node.create_client(AttachLoad, N.SIM_ATTACH_LOAD)
@@ -148,6 +153,10 @@ class Runner:
     # --- time and callbacks ----------------------------------------------------------------
     def now(self) -> float:
         return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def streams(self) -> list:
+        """The subscriptions of the streams this runner reads (state, truth, commands, ESO)."""
+        return [stream.subscription for stream in self._streams]
 
     def drain(self) -> None:
         """Take every sample the streams queued since the last drain (their callbacks log them)."""
@@ -253,6 +262,21 @@ class Runner:
             time.sleep(0.002)
         return future.result()
 
+    def magnets_on(self, slots: tuple[int, ...], timeout: float = 2.0) -> bool:
+        """Wait until the flight board reports the slots' magnets on (board/status duty), as a
+        person handing over a load waits for the magnet; False after ``timeout`` (or when no
+        board reports at all: a graph without a board link)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            board = self.latest_board
+            if board is None:
+                return False
+            duty = list(board.magnet_duty_reported)
+            if all(len(duty) >= s and duty[s - 1] >= 0.5 for s in slots):
+                return True
+            time.sleep(0.01)
+        return False
+
     def slot_state(self, newer_than: float, timeout: float = 2.0) -> Any:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -327,12 +351,23 @@ class Flight:
             if not cli.wait_for_service(timeout_sec=left):
                 raise RuntimeError(f"service {cli.srv_name} did not appear within {timeout:g} s: "
                                    "is the graph running, in this ROS_DOMAIN_ID and namespace?")
-        while time.monotonic() < deadline:
+        while True:
             with self.r.lock:
                 if self.r.latest_state is not None:
-                    return
+                    break
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no message on the state topic within {timeout:g} s")
             time.sleep(0.02)
-        raise RuntimeError(f"no message on the state topic within {timeout:g} s")
+        # Fly only once every stream this runner reads is matched, and a moment after: Fast DDS
+        # blocks a publisher's write while it matches a new reader (326 ms measured with three
+        # subscriber processes joining), and a sim or mocap_ingest held up like that in flight
+        # is a 25 ms stale-state FAILSAFE.
+        for stream in self.r.streams():
+            while stream.get_publisher_count() == 0 and time.monotonic() < deadline:
+                time.sleep(0.02)
+        settle = time.monotonic() + 1.0
+        while time.monotonic() < min(settle, deadline):
+            time.sleep(0.05)
 
     def check_health(self, step: S.Step) -> None:
         """Abort the flight if the controller left ARMED while it should fly."""
@@ -524,6 +559,9 @@ class Flight:
         self.pending_set = None
         hover = S.Reference(yaw=self.r.yaw0, altitude_m=self.altitude_m)
         self.r.set_ref(hover)
+        if not self.r.magnets_on(tuple(slots)) and self.r.latest_board is not None:
+            self.say(f"the board does not report slot(s) {'+'.join(map(str, slots))} on after "
+                     "2 s: handing the load over anyway")
         t_req = self.r.now()
         resp = self.r.call(self.r.cli_attach, self.r.AttachLoad.Request(slots=list(slots),
                                                                         mass=step.mass_kg))
