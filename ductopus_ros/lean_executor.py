@@ -160,6 +160,8 @@ class LeanExecutor(SingleThreadedExecutor):
         self._handles: list[Any] = []
         self._ws_waitables: Any = None
         self._waitables_due = 0
+        self._idle = threading.Event()    # set while no thread is inside spin()
+        self._idle.set()
 
     # --- the entity set -----------------------------------------------------------------------
     def wake(self) -> None:
@@ -208,6 +210,13 @@ class LeanExecutor(SingleThreadedExecutor):
 
     # --- spinning -----------------------------------------------------------------------------
     def spin(self) -> None:
+        self._idle.clear()
+        try:
+            self._spin_loop()
+        finally:
+            self._idle.set()
+
+    def _spin_loop(self) -> None:
         context = self._context
         while context.ok() and not self.stop.is_set() and not self._is_shutdown:
             try:
@@ -224,7 +233,13 @@ class LeanExecutor(SingleThreadedExecutor):
     def spin_once(self, timeout_sec: float | None = None) -> None:
         """One wait (``None``: up to 50 ms) and the dispatch of everything then ready."""
         ns = _MAX_WAIT_NS if timeout_sec is None or timeout_sec < 0 else int(timeout_sec * 1e9)
-        self.spin_lean_once(ns)
+        if self._is_shutdown:
+            return
+        self._idle.clear()
+        try:
+            self.spin_lean_once(ns)
+        finally:
+            self._idle.set()
 
     def spin_lean_once(self, timeout_ns: int) -> None:
         """Wait up to ``timeout_ns`` and dispatch everything ready."""
@@ -390,7 +405,11 @@ class LeanExecutor(SingleThreadedExecutor):
         done = super().shutdown(timeout_sec)
         # Free our own rcl objects now, while the context is alive: left to the garbage
         # collector they were finalised at interpreter exit, after rclpy's shutdown (a SIGSEGV
-        # on Ctrl-C, seen once in a full suite run).
+        # on Ctrl-C, seen once in a full suite run). Only once no thread waits on them any more
+        # (the spin loop sees the stop flag within one wait, <= 50 ms): freeing a wait set
+        # under a waiting thread aborts the process.
+        if not self._idle.wait(1.0 if timeout_sec is None else max(timeout_sec, 0.2)):
+            return done
         for obj in (self._ws, self._ws_waitables, self._wake_gc):
             if obj is not None:
                 try:
