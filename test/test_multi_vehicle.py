@@ -18,7 +18,7 @@ from ductopus_interfaces.srv import SetSlot as SetSlotSrv
 from std_srvs.srv import SetBool
 
 from ductopus_ros import names
-from harness import CONFIG, NodeProcess
+from harness import CONFIG, NodeProcess, wait_until
 
 VEHICLES = ("ductopus1", "ductopus2")
 
@@ -61,9 +61,17 @@ def test_two_namespaced_vehicles_in_one_sim_do_not_cross_talk(peer, procs, tmp_p
     east = {ns: state[ns].last().position.y for ns in VEHICLES}
     assert east["ductopus2"] - east["ductopus1"] == pytest.approx(2.0, abs=0.05), east
 
-    # arm vehicle 1 only
-    r = peer.call(SetBool, topic("ductopus1", names.ARM), SetBool.Request(data=True), timeout=20.0)
-    assert r.success, r.message
+    # arm vehicle 1 only (a request the controller refuses because ten processes on two cores
+    # held up its state for a moment is asked again, as an operator would)
+    answers = []
+
+    def armed() -> bool:
+        answers.append(peer.call(SetBool, topic("ductopus1", names.ARM), SetBool.Request(data=True),
+                                 timeout=20.0))
+        return answers[-1].success
+
+    wait_until(armed, 20.0, 0.2, "ductopus1 arm accepted")
+    assert all("stale" in a.message for a in answers[:-1]), [a.message for a in answers]
     eso["ductopus1"].wait_for(lambda m: m.mode == EsoState.MODE_ARMED, 20.0, "ductopus1 ARMED")
     act["ductopus1"].wait_for(lambda m: m.armed and min(m.rotor_speed) > 100.0, 20.0, "ductopus1 rotors")
     eso["ductopus2"].clear()
