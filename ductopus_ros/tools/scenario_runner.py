@@ -365,6 +365,15 @@ class Flight:
         for stream in self.r.streams():
             while stream.get_publisher_count() == 0 and time.monotonic() < deadline:
                 time.sleep(0.02)
+        # ... and once the controller's ESO stream (its mode: 10 Hz on the ground) reaches us:
+        # the bridge, matched at about the same time, must have seen DISARMED before ARMED, or
+        # it takes the controller for one that was armed before the bridge started and will not
+        # arm the board (its no-surprise-start rule)
+        while time.monotonic() < deadline:
+            with self.r.lock:
+                if self.r.latest_eso is not None:
+                    break
+            time.sleep(0.02)
         settle = time.monotonic() + 1.0
         while time.monotonic() < min(settle, deadline):
             time.sleep(0.05)
