@@ -195,11 +195,14 @@ def analyse(ends: Ends, cmd: dict[int, float], states: list[tuple[float, float]]
 def arm_controller(namespace: str = "", timeout_s: float = 30.0) -> None:
     """Arm attitude_controller (control/arm) once it has a fresh state; raise if it never does."""
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     from std_srvs.srv import SetBool
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node("bench_pipeline_arm", namespace=namespace or None, context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
     cli = node.create_client(SetBool, N.ARM)
     deadline = time.monotonic() + timeout_s
     reason = "control/arm not available"
@@ -210,13 +213,14 @@ def arm_controller(namespace: str = "", timeout_s: float = 30.0) -> None:
             fut = cli.call_async(SetBool.Request(data=True))
             end = time.monotonic() + 5.0
             while not fut.done() and time.monotonic() < end:
-                rclpy.spin_once(node, timeout_sec=0.05)
+                executor.spin_once(timeout_sec=0.05)
             if fut.done() and fut.result().success:
                 return
             reason = fut.result().message if fut.done() else "no answer within 5 s"
             time.sleep(0.5)
         raise RuntimeError(f"could not arm attitude_controller: {reason}")
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
 
