@@ -233,102 +233,23 @@ class RigidBody:
                     i20 * mx + i21 * my + i22 * mz)
 
         def rk4(s, dt, fbx, fby, fbz, fwx, fwy, fwz, tx, ty, tz):
-            """Classical RK4, unrolled, with :func:`deriv` written out in each of the four stages
-            (same expressions in the same order, so bit-identical to calling it; a call with 19
-            arguments costs as much as the arithmetic); returns the new state and the
-            start-of-step accelerations."""
+            """Classical RK4, unrolled; returns the new state and the start-of-step accelerations."""
             px, py, pz, vx, vy, vz, qw, qx, qy, qz, wp, wq, wr = s
             h = 0.5 * dt
-            planar = bool(fbx or fby)
-            # stage 1: derivative at (vx, vy, vz, qw, qx, qy, qz, wp, wq, wr)
-            r02 = 2 * (qx * qz + qw * qy); r12 = 2 * (qy * qz - qw * qx); r22 = 1 - 2 * (qx * qx + qy * qy)
-            if planar:
-                fx = (1 - 2 * (qy * qy + qz * qz)) * fbx + 2 * (qx * qy - qw * qz) * fby + r02 * fbz
-                fy = 2 * (qx * qy + qw * qz) * fbx + (1 - 2 * (qx * qx + qz * qz)) * fby + r12 * fbz
-                fz = 2 * (qx * qz - qw * qy) * fbx + 2 * (qy * qz + qw * qx) * fby + r22 * fbz
-            else:
-                fx = r02 * fbz; fy = r12 * fbz; fz = r22 * fbz
-            hx = j00 * wp + j01 * wq + j02 * wr
-            hy = j10 * wp + j11 * wq + j12 * wr
-            hz = j20 * wp + j21 * wq + j22 * wr
-            mx = tx - (wq * hz - wr * hy) - adrag * wp
-            my = ty - (wr * hx - wp * hz) - adrag * wq
-            mz = tz - (wp * hy - wq * hx) - adrag * wr
-            a1 = (fx + fwx - drag * vx) * m_inv; b1 = (fy + fwy - drag * vy) * m_inv
-            c1 = (fz + fwz - drag * vz) * m_inv + g
-            e1 = -0.5 * (qx * wp + qy * wq + qz * wr); f1 = 0.5 * (qw * wp + qy * wr - qz * wq)
-            g1 = 0.5 * (qw * wq + qz * wp - qx * wr); k1 = 0.5 * (qw * wr + qx * wq - qy * wp)
-            l1 = i00 * mx + i01 * my + i02 * mz; m1 = i10 * mx + i11 * my + i12 * mz
-            n1 = i20 * mx + i21 * my + i22 * mz
+            a1, b1, c1, e1, f1, g1, k1, l1, m1, n1 = deriv(
+                vx, vy, vz, qw, qx, qy, qz, wp, wq, wr, fbx, fby, fbz, fwx, fwy, fwz, tx, ty, tz)
             vx2 = vx + h * a1; vy2 = vy + h * b1; vz2 = vz + h * c1
-            qw2 = qw + h * e1; qx2 = qx + h * f1; qy2 = qy + h * g1; qz2 = qz + h * k1
-            wp2 = wp + h * l1; wq2 = wq + h * m1; wr2 = wr + h * n1
-            # stage 2: derivative at (vx2, vy2, vz2, qw2, qx2, qy2, qz2, wp2, wq2, wr2)
-            r02 = 2 * (qx2 * qz2 + qw2 * qy2); r12 = 2 * (qy2 * qz2 - qw2 * qx2); r22 = 1 - 2 * (qx2 * qx2 + qy2 * qy2)
-            if planar:
-                fx = (1 - 2 * (qy2 * qy2 + qz2 * qz2)) * fbx + 2 * (qx2 * qy2 - qw2 * qz2) * fby + r02 * fbz
-                fy = 2 * (qx2 * qy2 + qw2 * qz2) * fbx + (1 - 2 * (qx2 * qx2 + qz2 * qz2)) * fby + r12 * fbz
-                fz = 2 * (qx2 * qz2 - qw2 * qy2) * fbx + 2 * (qy2 * qz2 + qw2 * qx2) * fby + r22 * fbz
-            else:
-                fx = r02 * fbz; fy = r12 * fbz; fz = r22 * fbz
-            hx = j00 * wp2 + j01 * wq2 + j02 * wr2
-            hy = j10 * wp2 + j11 * wq2 + j12 * wr2
-            hz = j20 * wp2 + j21 * wq2 + j22 * wr2
-            mx = tx - (wq2 * hz - wr2 * hy) - adrag * wp2
-            my = ty - (wr2 * hx - wp2 * hz) - adrag * wq2
-            mz = tz - (wp2 * hy - wq2 * hx) - adrag * wr2
-            a2 = (fx + fwx - drag * vx2) * m_inv; b2 = (fy + fwy - drag * vy2) * m_inv
-            c2 = (fz + fwz - drag * vz2) * m_inv + g
-            e2 = -0.5 * (qx2 * wp2 + qy2 * wq2 + qz2 * wr2); f2 = 0.5 * (qw2 * wp2 + qy2 * wr2 - qz2 * wq2)
-            g2 = 0.5 * (qw2 * wq2 + qz2 * wp2 - qx2 * wr2); k2 = 0.5 * (qw2 * wr2 + qx2 * wq2 - qy2 * wp2)
-            l2 = i00 * mx + i01 * my + i02 * mz; m2 = i10 * mx + i11 * my + i12 * mz
-            n2 = i20 * mx + i21 * my + i22 * mz
+            a2, b2, c2, e2, f2, g2, k2, l2, m2, n2 = deriv(
+                vx2, vy2, vz2, qw + h * e1, qx + h * f1, qy + h * g1, qz + h * k1,
+                wp + h * l1, wq + h * m1, wr + h * n1, fbx, fby, fbz, fwx, fwy, fwz, tx, ty, tz)
             vx3 = vx + h * a2; vy3 = vy + h * b2; vz3 = vz + h * c2
-            qw3 = qw + h * e2; qx3 = qx + h * f2; qy3 = qy + h * g2; qz3 = qz + h * k2
-            wp3 = wp + h * l2; wq3 = wq + h * m2; wr3 = wr + h * n2
-            # stage 3: derivative at (vx3, vy3, vz3, qw3, qx3, qy3, qz3, wp3, wq3, wr3)
-            r02 = 2 * (qx3 * qz3 + qw3 * qy3); r12 = 2 * (qy3 * qz3 - qw3 * qx3); r22 = 1 - 2 * (qx3 * qx3 + qy3 * qy3)
-            if planar:
-                fx = (1 - 2 * (qy3 * qy3 + qz3 * qz3)) * fbx + 2 * (qx3 * qy3 - qw3 * qz3) * fby + r02 * fbz
-                fy = 2 * (qx3 * qy3 + qw3 * qz3) * fbx + (1 - 2 * (qx3 * qx3 + qz3 * qz3)) * fby + r12 * fbz
-                fz = 2 * (qx3 * qz3 - qw3 * qy3) * fbx + 2 * (qy3 * qz3 + qw3 * qx3) * fby + r22 * fbz
-            else:
-                fx = r02 * fbz; fy = r12 * fbz; fz = r22 * fbz
-            hx = j00 * wp3 + j01 * wq3 + j02 * wr3
-            hy = j10 * wp3 + j11 * wq3 + j12 * wr3
-            hz = j20 * wp3 + j21 * wq3 + j22 * wr3
-            mx = tx - (wq3 * hz - wr3 * hy) - adrag * wp3
-            my = ty - (wr3 * hx - wp3 * hz) - adrag * wq3
-            mz = tz - (wp3 * hy - wq3 * hx) - adrag * wr3
-            a3 = (fx + fwx - drag * vx3) * m_inv; b3 = (fy + fwy - drag * vy3) * m_inv
-            c3 = (fz + fwz - drag * vz3) * m_inv + g
-            e3 = -0.5 * (qx3 * wp3 + qy3 * wq3 + qz3 * wr3); f3 = 0.5 * (qw3 * wp3 + qy3 * wr3 - qz3 * wq3)
-            g3 = 0.5 * (qw3 * wq3 + qz3 * wp3 - qx3 * wr3); k3 = 0.5 * (qw3 * wr3 + qx3 * wq3 - qy3 * wp3)
-            l3 = i00 * mx + i01 * my + i02 * mz; m3 = i10 * mx + i11 * my + i12 * mz
-            n3 = i20 * mx + i21 * my + i22 * mz
+            a3, b3, c3, e3, f3, g3, k3, l3, m3, n3 = deriv(
+                vx3, vy3, vz3, qw + h * e2, qx + h * f2, qy + h * g2, qz + h * k2,
+                wp + h * l2, wq + h * m2, wr + h * n2, fbx, fby, fbz, fwx, fwy, fwz, tx, ty, tz)
             vx4 = vx + dt * a3; vy4 = vy + dt * b3; vz4 = vz + dt * c3
-            qw4 = qw + dt * e3; qx4 = qx + dt * f3; qy4 = qy + dt * g3; qz4 = qz + dt * k3
-            wp4 = wp + dt * l3; wq4 = wq + dt * m3; wr4 = wr + dt * n3
-            # stage 4: derivative at (vx4, vy4, vz4, qw4, qx4, qy4, qz4, wp4, wq4, wr4)
-            r02 = 2 * (qx4 * qz4 + qw4 * qy4); r12 = 2 * (qy4 * qz4 - qw4 * qx4); r22 = 1 - 2 * (qx4 * qx4 + qy4 * qy4)
-            if planar:
-                fx = (1 - 2 * (qy4 * qy4 + qz4 * qz4)) * fbx + 2 * (qx4 * qy4 - qw4 * qz4) * fby + r02 * fbz
-                fy = 2 * (qx4 * qy4 + qw4 * qz4) * fbx + (1 - 2 * (qx4 * qx4 + qz4 * qz4)) * fby + r12 * fbz
-                fz = 2 * (qx4 * qz4 - qw4 * qy4) * fbx + 2 * (qy4 * qz4 + qw4 * qx4) * fby + r22 * fbz
-            else:
-                fx = r02 * fbz; fy = r12 * fbz; fz = r22 * fbz
-            hx = j00 * wp4 + j01 * wq4 + j02 * wr4
-            hy = j10 * wp4 + j11 * wq4 + j12 * wr4
-            hz = j20 * wp4 + j21 * wq4 + j22 * wr4
-            mx = tx - (wq4 * hz - wr4 * hy) - adrag * wp4
-            my = ty - (wr4 * hx - wp4 * hz) - adrag * wq4
-            mz = tz - (wp4 * hy - wq4 * hx) - adrag * wr4
-            a4 = (fx + fwx - drag * vx4) * m_inv; b4 = (fy + fwy - drag * vy4) * m_inv
-            c4 = (fz + fwz - drag * vz4) * m_inv + g
-            e4 = -0.5 * (qx4 * wp4 + qy4 * wq4 + qz4 * wr4); f4 = 0.5 * (qw4 * wp4 + qy4 * wr4 - qz4 * wq4)
-            g4 = 0.5 * (qw4 * wq4 + qz4 * wp4 - qx4 * wr4); k4 = 0.5 * (qw4 * wr4 + qx4 * wq4 - qy4 * wp4)
-            l4 = i00 * mx + i01 * my + i02 * mz; m4 = i10 * mx + i11 * my + i12 * mz
-            n4 = i20 * mx + i21 * my + i22 * mz
+            a4, b4, c4, e4, f4, g4, k4, l4, m4, n4 = deriv(
+                vx4, vy4, vz4, qw + dt * e3, qx + dt * f3, qy + dt * g3, qz + dt * k3,
+                wp + dt * l3, wq + dt * m3, wr + dt * n3, fbx, fby, fbz, fwx, fwy, fwz, tx, ty, tz)
             d = dt / 6.0
             qw_ = qw + d * (e1 + 2 * (e2 + e3) + e4)
             qx_ = qx + d * (f1 + 2 * (f2 + f3) + f4)
