@@ -35,7 +35,8 @@ from __future__ import annotations
 import inspect
 import threading
 import time
-from typing import Any, Callable, Generic, TypeVar
+from contextlib import contextmanager
+from typing import Any, Callable, Generic, Iterator, TypeVar
 
 from rclpy.executors import ShutdownException, SingleThreadedExecutor
 from rclpy.exceptions import InvalidHandle
@@ -123,6 +124,29 @@ def mark_polled(sub: Subscription) -> Subscription:
 
 def _is_polled(sub: Subscription) -> bool:
     return bool(getattr(sub, _POLLED_ATTR, False))
+
+
+@contextmanager
+def _holding(items: list) -> Iterator[list]:
+    """Enter every handle / waitable (rclpy's use count: not destroyed while held), exit them all
+    afterwards; an InvalidHandle from one already destroyed propagates after the others exit."""
+    entered = []
+    try:
+        for item in items:
+            item.__enter__()
+            entered.append(item)
+        yield entered
+    finally:
+        for item in entered:
+            item.__exit__(None, None, None)
+
+
+def _ready(ws: Any, kind: str, entities: list) -> list:
+    """The entities of ``kind`` the last wait found ready, in their order."""
+    if not entities:
+        return []
+    ready = ws.get_ready_entities(kind)
+    return [e for e in entities if e.handle.pointer in ready] if ready else []
 
 
 def _run_to_end(result: Any) -> None:
@@ -246,20 +270,14 @@ class LeanExecutor(SingleThreadedExecutor):
         if self._dirty:
             self._rebuild()
         ws = self._ws
-        entered = []
         try:
-            for h in self._handles:
-                h.__enter__()
-                entered.append(h)
-            self._wait(ws, timeout_ns)
-            self.wakeups += 1
-            if not self._dirty:
-                self._dispatch(ws)
+            with _holding(self._handles):
+                self._wait(ws, timeout_ns)
+                self.wakeups += 1
+                if not self._dirty:
+                    self._dispatch(ws)
         except InvalidHandle:
             self._dirty = True       # destroyed since the rebuild
-        finally:
-            for h in entered:
-                h.__exit__(None, None, None)
 
     def _wait(self, ws: Any, timeout_ns: int) -> None:
         ws.clear_entities()
@@ -277,39 +295,23 @@ class LeanExecutor(SingleThreadedExecutor):
         ws.wait(timeout_ns)
 
     def _dispatch(self, ws: Any) -> None:
-        subs, timers, services = self._subs, self._timers, self._services
         # Data before timers: after a stall both a message and a timer may be ready, and a
         # timer that judges the data's freshness (the controller's stale-state failsafe) must
         # see the message that is already here. A timer the callback restarted is not ready any
         # more (is_timer_ready is asked right before it runs).
-        timers_ready = ws.get_ready_entities("timer") if timers else ()
-        if subs:
-            ready = ws.get_ready_entities("subscription")
-            if ready:
-                for s in subs:
-                    if s.handle.pointer in ready:
-                        self._run_subscription(s)
-        if timers_ready:
-            for t in timers:
-                if t.handle.pointer in timers_ready and t.handle.is_timer_ready():
-                    self._run_timer(t)
-        if services:
-            ready = ws.get_ready_entities("service")
-            if ready:
-                for s in services:
-                    if s.handle.pointer in ready:
-                        self._run_service(s)
-        if self._clients:
-            ready = ws.get_ready_entities("client")
-            for c in self._clients:
-                if c.handle.pointer in ready:
-                    self._run_client(c)
-        if self._guards:
-            ready = ws.get_ready_entities("guard_condition")
-            for g in self._guards:
-                if g.handle.pointer in ready:
-                    self.callbacks += 1
-                    _run_to_end(g.callback())
+        timers_ready = _ready(ws, "timer", self._timers)
+        for s in _ready(ws, "subscription", self._subs):
+            self._run_subscription(s)
+        for t in timers_ready:
+            if t.handle.is_timer_ready():
+                self._run_timer(t)
+        for s in _ready(ws, "service", self._services):
+            self._run_service(s)
+        for c in _ready(ws, "client", self._clients):
+            self._run_client(c)
+        for g in _ready(ws, "guard_condition", self._guards):
+            self.callbacks += 1
+            _run_to_end(g.callback())
         if self._ws_waitables is not None:
             now = time.monotonic_ns()
             if now >= self._waitables_due:
@@ -323,24 +325,17 @@ class LeanExecutor(SingleThreadedExecutor):
         a publisher destroyed by another thread meanwhile (a test peer's) frees its event
         handles only afterwards - adding a freed handle crashed the process."""
         ws = self._ws_waitables
-        entered = []
         try:
-            for w in self._waitables:
-                w.__enter__()
-                entered.append(w)
-            ws.clear_entities()
-            for w in entered:
-                w.add_to_wait_set(ws)
-            ws.wait(0)
-            ready = [w for w in entered if w.is_ready(ws)]
-            for w in ready:
-                self.callbacks += 1
-                _run_to_end(w.execute(w.take_data()))
+            with _holding(self._waitables) as held:
+                ws.clear_entities()
+                for w in held:
+                    w.add_to_wait_set(ws)
+                ws.wait(0)
+                for w in [w for w in held if w.is_ready(ws)]:
+                    self.callbacks += 1
+                    _run_to_end(w.execute(w.take_data()))
         except InvalidHandle:
             self._dirty = True       # destroyed since the rebuild: rebuild and look again
-        finally:
-            for w in entered:
-                w.__exit__(None, None, None)
 
     def _run_subscription(self, sub: Subscription) -> None:
         try:
