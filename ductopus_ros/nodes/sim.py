@@ -413,19 +413,22 @@ class SimNode(Node):
                 self.get_logger().warning(
                     f"t = {sim.time():.3f} s: no actuator command for "
                     f"{self.p.board.watchdog_timeout_s:.3f} s: watchdog stopped the rotors")
+        # Outputs first (mocap frames, truth): what the sockets bring below applies from the
+        # next physics step either way, and a long board read (a backlog of frames after a
+        # stall: up to 167 ms measured) must not hold up Motive's frames.
         t1 = time.monotonic()
+        if n > 0:
+            self._after_advance()
+        t2 = time.monotonic()
         if serve:
             self._poll_board()
-            t2 = time.monotonic()
+            t3 = time.monotonic()
             if self.natnet is not None:
                 self.natnet.poll()
         else:
-            t2 = t1
-        t3 = time.monotonic()
-        if n > 0:
-            self._after_advance()
+            t3 = t2
         t4 = time.monotonic()
-        for k, v in (("physics", t1 - t0), ("board", t2 - t1), ("natnet", t3 - t2), ("out", t4 - t3)):
+        for k, v in (("physics", t1 - t0), ("out", t2 - t1), ("board", t3 - t2), ("natnet", t4 - t3)):
             if v > self._sect_max.get(k, 0.0):
                 self._sect_max[k] = v
 
