@@ -49,8 +49,10 @@ class StateStream:
             m.position.z = -1.0
             m.tracking_valid = True
             m.age = self.msg_age_s
-            self.pub.publish(m)
+            # recorded before it is sent: the controller can answer it before this thread runs
+            # again, and the test then looks the answer's source stamp up in this list
             self.stamps.append(m.header.stamp)
+            self.pub.publish(m)
             self.last_publish = time.monotonic()
             if self.sp_pub is not None and len(self.stamps) % 10 == 1:
                 self.sp_pub.publish(self.setpoint)
