@@ -149,14 +149,16 @@ def _ready(ws: Any, kind: str, entities: list) -> list:
     return [e for e in entities if e.handle.pointer in ready] if ready else []
 
 
-def _run_to_end(result: Any) -> None:
-    """Finish what a callback returned when it is a coroutine (rclpy allows async callbacks)."""
-    if inspect.iscoroutine(result):
-        try:
-            while True:
-                result.send(None)
-        except StopIteration:
-            pass
+def _run_to_end(result: Any) -> Any:
+    """Finish what a callback returned when it is a coroutine (rclpy allows async callbacks);
+    the callback's value either way."""
+    if not inspect.iscoroutine(result):
+        return result
+    try:
+        while True:
+            result.send(None)
+    except StopIteration as done:
+        return done.value
 
 
 class LeanExecutor(SingleThreadedExecutor):
@@ -367,13 +369,7 @@ class LeanExecutor(SingleThreadedExecutor):
         if header is None:
             return
         self.callbacks += 1
-        response = srv.callback(request, srv.srv_type.Response())
-        if inspect.iscoroutine(response):
-            try:
-                while True:
-                    response.send(None)
-            except StopIteration as done:
-                response = done.value
+        response = _run_to_end(srv.callback(request, srv.srv_type.Response()))
         srv.send_response(response, header)
 
     def _run_client(self, client: Any) -> None:
