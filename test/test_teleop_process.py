@@ -158,6 +158,10 @@ def test_arm_and_kill_switches_reach_the_real_attitude_controller(peer, procs):
     procs.append(ctrl.start())
     ctrl.wait_discoverable(peer)
     node = start_teleop(peer, procs)
+    # like a pilot, use the switches once the teleop reports the controller's services found
+    # (discovery takes a few hundred ms to seconds; a request before it waits only 1 s)
+    node.wait_log(f"service {names.ARM} ready", 20.0)
+    node.wait_log(f"service {names.EMERGENCY_STOP} ready", 20.0)
     joy = JoyStream(peer)
     setpoints = peer.collect(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
     # disarmed: the yaw reference follows the measured yaw (no yaw jump at arming)

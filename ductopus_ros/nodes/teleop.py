@@ -44,9 +44,11 @@ class TeleopNode(Node):
         self._service_failures = 0
         self._refusals = (0, 0)
         self._pending: dict[str, tuple] = {}
+        self._services_ready: dict[str, bool] = {}
         self._publish_lost(False)
         self._timer = self.create_timer(self.params.period_s, self._tick)
         self.create_timer(1.0, self._diagnostics)
+        self.create_timer(0.2, self._watch_services)
         self.get_logger().info(
             f"teleop: {names.JOY} -> {names.SETPOINT} at {self.params.rate_hz:g} Hz, "
             f"joy timeout {self.params.joy_timeout_s:g} s, arm mode {self.params.arm_mode}")
@@ -146,6 +148,19 @@ class TeleopNode(Node):
         future = client.call_async(request)
         future.add_done_callback(lambda f: self._on_reply(f, action))
 
+    def _watch_services(self) -> None:
+        """Log when the controller's arm / kill services are discovered and when they vanish:
+        a pilot looks for "ready" before using the switches."""
+        for client in (self.cli_arm, self.cli_kill):
+            ready = client.service_is_ready()
+            if ready != self._services_ready.get(client.srv_name, False):
+                if ready:
+                    self.get_logger().info(f"service {client.srv_name} ready")
+                else:
+                    self.get_logger().warning(f"service {client.srv_name} lost")
+                self._services_ready[client.srv_name] = ready
+                self._diagnostics()
+
     def _retry_pending(self) -> None:
         now = time.monotonic()
         for key, (client, request, action, deadline) in list(self._pending.items()):
@@ -192,6 +207,8 @@ class TeleopNode(Node):
             "arm_requests": c.arm_requests, "disarm_requests": c.disarm_requests,
             "kill_requests": c.kill_requests, "arm_refused_throttle": c.arm_refused_throttle,
             "arm_refused_kill": c.arm_refused_kill, "service_failures": self._service_failures,
+            "arm_service_ready": self._services_ready.get(self.cli_arm.srv_name, False),
+            "kill_service_ready": self._services_ready.get(self.cli_kill.srv_name, False),
         }
         node_util.publish_diagnostics(
             self, self.pub_diag, [node_util.diagnostic_status(self, level, text, values)])
