@@ -29,7 +29,7 @@ from ductopus_ros.core import msg_definitions as md
 from ductopus_ros.core import rosbag2 as rb
 
 ROOT = Path(__file__).resolve().parents[1]
-BENCH = ROOT / "scripts" / "bench_record.py"
+BENCH = "ductopus_ros.bench.record"   # its --publisher, run as python -m from ROOT
 RECORDER = "rosbag2_recorder"
 PLAYER = "rosbag2_player"
 
@@ -140,9 +140,9 @@ def test_recording_live_publishers_reads_back_in_both_readers(peer, procs, tmp_p
 
 
 def _bench_publisher(topics: int, rate: float, duration: float) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, str(BENCH), "--publisher", "--topics", str(topics),
+    return subprocess.Popen([sys.executable, "-m", BENCH, "--publisher", "--topics", str(topics),
                              "--rate", str(rate), "--duration", str(duration)],
-                            stdout=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, text=True, cwd=ROOT)
 
 
 def _sequences(bag: Path) -> dict[str, list[int]]:
@@ -167,7 +167,7 @@ def test_records_5000_msgs_per_s_over_10_topics_without_loss(peer, procs, tmp_pa
     assert "error" not in result and result["acked"], rec.log()
     rec.stop_clean(timeout=60)     # a loaded machine may leave a backlog to write on Ctrl-C
     sent = result["sent_per_topic"]
-    assert sent == 1250   # the rate reached is the benchmark's business (scripts/bench_record.py)
+    assert sent == 1250   # the rate reached is the benchmark's business (ductopus_ros/bench/record.py)
     seqs = _sequences(bag)
     assert sorted(seqs) == topics
     for t in topics:

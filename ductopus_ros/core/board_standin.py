@@ -2,7 +2,7 @@
 
 The ``sim`` node (board.mode = 'mavlink') owns one :class:`BoardStandin`, calls :meth:`poll` every
 physics step to get what the board would drive (rotor speeds, vane angles, magnet duties, armed)
-and :meth:`send_telemetry` to report back. Tests and ``scripts/bench_mavlink.py`` drive it
+and :meth:`send_telemetry` to report back. Tests and ``ductopus_ros.bench.mavlink`` drive it
 directly, without the sim. What it does is what the real firmware must do (README section
 "what the real firmware must implement"):
 

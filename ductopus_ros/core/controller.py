@@ -69,7 +69,7 @@ def _pid_defaults(w: tuple[float, ...], a: float = 0.5) -> tuple[tuple[float, ..
 
 # Defaults: tuned on the roll-axis model of simulate_roll_load_step (servo 20 ms lag + 860 unit/s
 # slew, 120 Hz mocap with 5 ms latency and 1e-4 rad noise, 30 Hz rate filter) by a sweep over the
-# 65 g attach (scripts/bench_control.py --sweep), then checked in the 6-DOF core simulator
+# 65 g attach (ductopus_ros/bench/control.py --sweep), then checked in the 6-DOF core simulator
 # (core/simulator.py) on the paper's 25/35/45/65 g sequence at mocap noise 1e-4 and 1e-3 rad:
 # w_c = 10, w_o = 4 w_c meets peak <= 3 deg / recovery <= 1 s at both noise levels. Faster
 # observers (w_o = 5..7 w_c) are better on the axis model at low noise but turn 1e-3 rad mocap
@@ -737,7 +737,7 @@ class AttitudeController:
 
 
 # ----------------------------------------------------------------------------------------------
-# a reference single-axis closed loop (tests, tuning, scripts/bench_control.py)
+# a reference single-axis closed loop (tests, tuning, ductopus_ros/bench/control.py)
 # ----------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """Flight scenarios: the scenario-file schema, its validation, and the time-line of steps.
 
 A scenario is the paper's flight experiment (Sec. VI-B) written down as data, so that the same
-file drives the ROS graph (``scenario_runner``) and the ROS-free benchmarks (``scripts/bench_paper.py``).
+file drives the ROS graph (``scenario_runner``) and the ROS-free benchmarks (``ductopus_ros.bench.paper``).
 No rclpy here.
 
 File form (YAML)::

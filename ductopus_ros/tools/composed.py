@@ -6,7 +6,7 @@
 The same node classes as the separate executables (``ductopus_ros.nodes.*``), constructed in one
 process and spun by one single-threaded executor, as ``rclcpp_components`` containers do for C++
 nodes: messages between them still go through the middleware, but no process boundary, no extra
-Python interpreters, one GIL. Used by ``scripts/bench_pipeline.py`` to compare with the
+Python interpreters, one GIL. Used by ``ductopus_ros.bench.pipeline`` to compare with the
 separate-process graph. ``--ros-args`` apply to every node (use node-specific parameter files).
 """
 from __future__ import annotations

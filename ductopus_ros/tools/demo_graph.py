@@ -19,7 +19,7 @@ and checks the bag opens in the ``rosbags`` reader. Everything lands in one outp
 status: the scenario runner's (0 pass, 1 criteria failed, 2 graph/scenario error), or 3 when a
 process did not start or stop cleanly or the bag does not open.
 
-The same :class:`Graph` serves ``test/test_demo_process.py`` and ``scripts/bench_pipeline.py``.
+The same :class:`Graph` serves ``test/test_demo_process.py`` and ``ductopus_ros.bench.pipeline``.
 """
 from __future__ import annotations
 

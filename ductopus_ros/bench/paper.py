@@ -1,7 +1,6 @@
-#!/usr/bin/env python3
 """Control quality on the paper's flight: LADRC vs the PID baseline, in the core simulator (no ROS).
 
-    scripts/bench_paper.py [--scenario config/scenarios/paper_flight.yaml] [--json out.json]
+    python -m ductopus_ros.bench.paper [--scenario config/scenarios/paper_flight.yaml] [--json out.json]
 
 Flies the same scenario file the demo flies (``core.scenario`` time-line) in a ROS-free closed loop
 made of the very classes the nodes run: :class:`core.simulator.Simulator` (plant, actuator lags,
@@ -28,19 +27,23 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from ductopus_ros.core import frames as F  # noqa: E402
-from ductopus_ros.core import metrics as M  # noqa: E402
-from ductopus_ros.core import scenario as S  # noqa: E402
-from ductopus_ros.core.allocation import Allocator  # noqa: E402
-from ductopus_ros.core.controller import (MODE_ARMED, MODE_FAILSAFE, THRUST_ALTITUDE,  # noqa: E402
-                                          AttitudeController, ControllerConfig, Setpoint,
-                                          StateSample)
-from ductopus_ros.core.params import from_flat, load_vehicle, read_parameter_file  # noqa: E402
-from ductopus_ros.core.simulator import SimConfig, Simulator  # noqa: E402
-from ductopus_ros.core.slots import EsoSample, SlotManager, SlotManagerParams  # noqa: E402
+from ductopus_ros.bench import ROOT
+from ductopus_ros.core import frames as F
+from ductopus_ros.core import metrics as M
+from ductopus_ros.core import scenario as S
+from ductopus_ros.core.allocation import Allocator
+from ductopus_ros.core.controller import (
+    MODE_ARMED,
+    MODE_FAILSAFE,
+    THRUST_ALTITUDE,
+    AttitudeController,
+    ControllerConfig,
+    Setpoint,
+    StateSample,
+)
+from ductopus_ros.core.params import from_flat, load_vehicle, read_parameter_file
+from ductopus_ros.core.simulator import SimConfig, Simulator
+from ductopus_ros.core.slots import EsoSample, SlotManager, SlotManagerParams
 
 RATE_FILTER_HZ = 30.0   # first-order low-pass on quaternion-difference body rates (as mocap_ingest)
 
@@ -226,7 +229,8 @@ def fly(sc: S.Scenario, controller_type: str, control_rate_hz: float = 200.0,
     meas = np.array(log_meas)
     vane = np.array(log_vane)
     res.axes = M.stage_axis_metrics(t, refa, meas, [tuple(x) for x in stages])
-    held = {tuple(sorted(l.slots)) for l in sim.loads} if sim.loads and hasattr(sim.loads[0], "slots") else None
+    held = ({tuple(sorted(load.slots)) for load in sim.loads}
+            if sim.loads and hasattr(sim.loads[0], "slots") else None)
     for num, stage, slots, mass, t0, t1, pred, ok in attaches:
         keep = ok and (held is None or tuple(sorted(slots)) in held)
         est = max((mgr.slot(k).estimated_mass_kg for k in slots), default=math.nan)

@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """Benchmark of the slot manager's attached-load estimation (issue 6), ROS-free.
 
 Flies the core closed loop (core.simulator.Simulator + core.controller.AttitudeController +
@@ -9,7 +8,7 @@ sim, and measure whether the manager attributes it to the right slot, the mass e
 detection delay in simulated time; then drop it by switching the magnet off behind the manager's
 back and check that the drop is detected.
 
-    .venv/bin/python scripts/bench_slots.py [--gust-torque 0.002] [--quick]
+    python -m ductopus_ros.bench.slots [--gust-torque 0.002] [--quick]
 
 Prints one row per case and percentiles; exit status 1 if a case is misattributed or missed.
 """
@@ -19,18 +18,15 @@ import argparse
 import math
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from ductopus_ros.core import slots as S  # noqa: E402
-from ductopus_ros.core.allocation import Allocator  # noqa: E402
-from ductopus_ros.core.controller import AttitudeController, Setpoint  # noqa: E402
-from ductopus_ros.core.params import VehicleParams  # noqa: E402
-from ductopus_ros.core.dynamics import GustParams  # noqa: E402
-from ductopus_ros.core.simulator import CoreClosedLoop, InitialParams, SimConfig, Simulator  # noqa: E402
+from ductopus_ros.core import slots as S
+from ductopus_ros.core.allocation import Allocator
+from ductopus_ros.core.controller import AttitudeController, Setpoint
+from ductopus_ros.core.dynamics import GustParams
+from ductopus_ros.core.params import VehicleParams
+from ductopus_ros.core.simulator import CoreClosedLoop, InitialParams, SimConfig, Simulator
 
 
 class EsoTap:

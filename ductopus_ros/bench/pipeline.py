@@ -1,7 +1,6 @@
-#!/usr/bin/env python3
 """Pipeline latency: mocap frame -> MAVLink actuator frame, through all the processes.
 
-    scripts/bench_pipeline.py [--seconds 8] [--json out.json] [--no-composed]
+    python -m ductopus_ros.bench.pipeline [--seconds 8] [--json out.json] [--no-composed]
 
 This process plays the two pieces of hardware at the ends of the chain, on loopback:
 
@@ -41,14 +40,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from ductopus_ros import names as N  # noqa: E402
-from ductopus_ros.core import frames as F  # noqa: E402
-from ductopus_ros.core.board_standin import BoardStandin  # noqa: E402
-from ductopus_ros.core.natnet_server import MotiveServer  # noqa: E402
-from ductopus_ros.tools.demo_graph import Graph, GraphOptions, Proc, lib_dir  # noqa: E402
+from ductopus_ros import names as N
+from ductopus_ros.bench import ROOT
+from ductopus_ros.core import frames as F
+from ductopus_ros.core.board_standin import BoardStandin
+from ductopus_ros.core.natnet_server import MotiveServer
+from ductopus_ros.tools.demo_graph import Graph, GraphOptions, Proc, lib_dir
 
 CHAIN = ("mocap_ingest", "attitude_controller", "actuator_allocator", "mavlink_bridge")
 
@@ -185,7 +182,10 @@ def analyse(ends: Ends, cmd: dict[int, float], states: list[tuple[float, float]]
                 ctl.append(usec * 1e-6 - p)
     t_arr = np.array([t for t, _ in arr])
     gaps = np.diff(t_arr) if t_arr.size > 1 else np.zeros(0)
-    ms = lambda x: {k: (v * 1e3 if k != "n" else v) for k, v in percentiles(np.array(x)).items()}  # noqa: E731
+
+    def ms(x) -> dict:
+        return {k: (v * 1e3 if k != "n" else v) for k, v in percentiles(np.array(x)).items()}
+
     return {"latency_ms": ms(lat), "ingest_ms": ms(ingest), "control_alloc_ms": ms(ctl),
             "bridge_udp_ms": ms(hop_bridge), "gap_ms": ms(gaps),
             "period_ms": 1e3 / control_rate_hz, "frames_sent": int(sent.size),

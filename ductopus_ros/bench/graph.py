@@ -1,7 +1,6 @@
-#!/usr/bin/env python3
 """Demo graph on a 2-core budget: CPU per process, CPU per message, pose -> MAVLink latency.
 
-    scripts/bench_graph.py [--seconds 20] [--json out.json] [--out output/bench_graph]
+    python -m ductopus_ros.bench.graph [--seconds 20] [--json out.json] [--out output/bench_graph]
 
 Everything runs at NORMAL scheduling (SCHED_OTHER, nice 0; checked and printed from
 /proc/<pid>/stat), the demo graph at 200 Hz control / 120 Hz mocap. Two parts, each with an
@@ -67,13 +66,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import bench_pipeline as BP  # noqa: E402
-from ductopus_ros import names as N  # noqa: E402
-from ductopus_ros.tools.demo_graph import Graph, GraphOptions, Proc, lib_dir  # noqa: E402
+from ductopus_ros import names as N
+from ductopus_ros.bench import ROOT
+from ductopus_ros.bench import pipeline as BP
+from ductopus_ros.tools.demo_graph import Graph, GraphOptions, Proc, lib_dir
 
 CONTROL_HZ = 200.0
 MOCAP_HZ = 120.0
@@ -566,7 +562,10 @@ def report(cpu: dict, lat: dict) -> list[list[str]]:
 
 def print_table(header: list[str], rows: list[list[str]]) -> None:
     w = [max(len(str(r[i])) for r in rows + [header]) for i in range(len(header))]
-    line = lambda r: "  ".join(str(c).ljust(w[i]) for i, c in enumerate(r))  # noqa: E731
+
+    def line(r: list[str]) -> str:
+        return "  ".join(str(c).ljust(w[i]) for i, c in enumerate(r))
+
     log(line(header))
     log("  ".join("-" * x for x in w))
     for r in rows:

@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """Benchmark the MAVLink bridge: command latency and sustained frame rate (issue 7).
 
 Runs the installed ``mavlink_bridge`` as its own process against the board stand-in in this
@@ -10,7 +9,8 @@ Prints p50/p99/max latency at 200 Hz and 500 Hz, frames lost, and the highest fr
 bridge sustains when published to as fast as this process can (published vs applied per second).
 
     source env.sh
-    ROS_DOMAIN_ID=35 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST scripts/bench_mavlink.py [--seconds 5] [--json out.json]
+    ROS_DOMAIN_ID=35 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
+        python -m ductopus_ros.bench.mavlink [--seconds 5] [--json out.json]
 """
 from __future__ import annotations
 
@@ -18,19 +18,18 @@ import argparse
 import json
 import os
 import select
-import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "test"))
-sys.path.insert(0, str(ROOT))
+import numpy as np
+
+from ductopus_ros.bench import node_harness
+
+# before anything imports rclpy or pymavlink (the board stand-in's process imports it)
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("MAVLINK20", "1")
-
-import numpy as np  # noqa: E402
-
-from harness import CONFIG, NodeProcess, RosPeer, wait_until  # noqa: E402
+_h = node_harness()
+CONFIG, NodeProcess, RosPeer, wait_until = _h.CONFIG, _h.NodeProcess, _h.RosPeer, _h.wait_until
 
 
 def board_process(pipe) -> None:

@@ -1,15 +1,15 @@
-#!/usr/bin/env python3
 """Recorder benchmark: bag_record under N topics x R Hz for T s, zero loss checked by sequence.
 
     source env.sh; ROS_DOMAIN_ID=36 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
-        python scripts/bench_record.py [--topics 10 --rate 500 --duration 10 --compression none]
+        python -m ductopus_ros.bench.record [--topics 10 --rate 500 --duration 10 --compression none]
 
-Starts the installed ``bag_record`` executable and a publisher process (this script with
+Starts the installed ``bag_record`` executable and a publisher process (this module with
 ``--publisher``) that sends std_msgs/UInt64 sequence numbers 0, 1, 2, ... on each topic (reliable,
-history as deep as the run) at fixed absolute times and waits until the recorder acknowledged all; stops the recorder with SIGINT; reads the bag back with
-rosbags; prints throughput, lost / duplicated / reordered messages per topic and the recorder's
-CPU share (user + system time from /proc while publishing, and its total CPU from then to its
-exit — backlog and file close included — over the publishing time; 100 % = one core).
+history as deep as the run) at fixed absolute times and waits until the recorder acknowledged
+all; stops the recorder with SIGINT; reads the bag back with rosbags; prints throughput, lost /
+duplicated / reordered messages per topic and the recorder's CPU share (user + system time from
+/proc while publishing, and its total CPU from then to its exit — backlog and file close included
+— over the publishing time; 100 % = one core).
 Exit status 1 if any message was lost.
 """
 from __future__ import annotations
@@ -23,9 +23,11 @@ import subprocess
 import sys
 import tempfile
 import time
+from itertools import pairwise
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from ductopus_ros.bench import ROOT
+
 LIB = ROOT / "install" / "ductopus_ros" / "lib" / "ductopus_ros"
 TOPIC_FMT = "bench/seq_{:02d}"
 
@@ -97,7 +99,7 @@ def check_bag(bag: Path, n_topics: int, sent: int) -> dict:
         vals = seen.get(topic, [])
         out[topic] = {"received": len(vals), "lost": len(set(range(sent)) - set(vals)),
                       "duplicates": len(vals) - len(set(vals)),
-                      "out_of_order": sum(1 for a, b in zip(vals, vals[1:]) if b < a)}
+                      "out_of_order": sum(1 for a, b in pairwise(vals) if b < a)}
     return out
 
 
@@ -122,8 +124,9 @@ def main() -> int:
                "--storage-preset-profile", a.compression]
     log = open(bag.parent / "bag_record.log", "wb")
     rec = subprocess.Popen(rec_cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    pub = subprocess.Popen([sys.executable, __file__, "--publisher", "--topics", str(a.topics),
-                            "--rate", str(a.rate), "--duration", str(a.duration)],
+    pub = subprocess.Popen([sys.executable, "-m", "ductopus_ros.bench.record", "--publisher",
+                            "--topics", str(a.topics), "--rate", str(a.rate),
+                            "--duration", str(a.duration)],
                            stdout=subprocess.PIPE, text=True)
     # CPU share of the recorder while the publisher sends (START .. DONE)
     assert pub.stdout is not None

@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """Benchmark mocap_ingest: ingest latency and CPU share at high mocap rates.
 
 For each rate (default 240 and 360 Hz) an emulated Motive (core/natnet_server.MotiveServer, in
@@ -12,7 +11,7 @@ its own process for a steady frame clock) streams NatNet 4.1 by unicast to the i
 * frames published / sent, and the node's CPU share (utime + stime from /proc over the run,
   in % of one core).
 
-Usage: ``source env.sh; ROS_DOMAIN_ID=33 python scripts/bench_mocap.py [--seconds 10]
+Usage: ``source env.sh; ROS_DOMAIN_ID=33 python -m ductopus_ros.bench.mocap [--seconds 10]
 [--rates 240 360] [--json out.json]``. Runs on loopback only; ports are picked free.
 """
 from __future__ import annotations
@@ -26,8 +25,6 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "test"))
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
@@ -80,10 +77,13 @@ def _pct(values: list[float], p: float) -> float:
 
 def run_rate(peer, rate_hz: float, seconds: float, rt_priority: int = 0) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
-
     from ductopus_interfaces.msg import AttitudeState
+
     from ductopus_ros import names
-    from harness import NodeProcess, wait_until
+    from ductopus_ros.bench import node_harness
+
+    h = node_harness()
+    NodeProcess, wait_until = h.NodeProcess, h.wait_until
 
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
@@ -154,9 +154,9 @@ def main() -> int:
     if "ROS_DOMAIN_ID" not in os.environ:
         print("set ROS_DOMAIN_ID (a domain of your own) first", file=sys.stderr)
         return 2
-    from harness import RosPeer
+    from ductopus_ros.bench import node_harness
 
-    peer = RosPeer("bench_mocap")
+    peer = node_harness().RosPeer("bench_mocap")
     results = []
     try:
         for rate in args.rates:

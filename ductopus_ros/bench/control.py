@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """Control benchmark: LADRC vs the PID baseline on the same simulated roll axis and load step.
 
 Prints, per case and controller: peak attitude deviation (deg), recovery time to 0.5 deg (s),
@@ -17,8 +16,9 @@ Cases:
   noisy    'spread' with 1e-3 rad mocap attitude noise (a realistic Motive figure)
 
 Options: --graph [RATE_HZ ...] runs attitude_controller + actuator_allocator as processes and
-measures state -> actuators/command latency and command gaps; --full also flies the 25/35/45/65 g attach sequence in the 6-DOF core simulator
-(core/simulator.py CoreClosedLoop); --sweep runs the tuning sweep the defaults came from;
+measures state -> actuators/command latency and command gaps; --full also flies the
+25/35/45/65 g attach sequence in the 6-DOF core simulator (core/simulator.py CoreClosedLoop);
+--sweep runs the tuning sweep the defaults came from;
 --servo-rate changes the servo slew (unit/s) to show how much of the result is the actuator.
 """
 from __future__ import annotations
@@ -27,21 +27,21 @@ import argparse
 import dataclasses
 import gc
 import math
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from ductopus_ros.core.allocation import Allocator  # noqa: E402
-from ductopus_ros.core.controller import (  # noqa: E402
-    AttitudeController, ControllerConfig, LadrcConfig, PidConfig, Setpoint,
+from ductopus_ros.core.allocation import Allocator
+from ductopus_ros.core.controller import (
+    AttitudeController,
+    ControllerConfig,
+    LadrcConfig,
+    PidConfig,
+    Setpoint,
     simulate_roll_load_step,
 )
-from ductopus_ros.core.params import VehicleParams  # noqa: E402
-from ductopus_ros.core.pid import pid_gains_for_bandwidth  # noqa: E402
+from ductopus_ros.core.params import VehicleParams
+from ductopus_ros.core.pid import pid_gains_for_bandwidth
 
 G = 9.81
 LEVER_M = 0.175
@@ -152,12 +152,14 @@ def graph_latency(rate_hz: float, seconds: float) -> None:
     import threading
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
-    from harness import CONFIG, NodeProcess, RosPeer  # noqa: E402
-
     from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState
-    from ductopus_ros import names
     from std_srvs.srv import SetBool
+
+    from ductopus_ros import names
+    from ductopus_ros.bench import node_harness
+
+    h = node_harness()
+    CONFIG, NodeProcess, RosPeer = h.CONFIG, h.NodeProcess, h.RosPeer
 
     peer = RosPeer("bench_control")
     procs = [NodeProcess("attitude_controller", params_files=[CONFIG / "attitude_controller.yaml"],
@@ -240,7 +242,8 @@ def sweep(vehicle: VehicleParams) -> None:
     for w in (6.0, 8.0, 10.0, 12.0, 15.0):
         for a in (0.25, 0.5, 1.0):
             g = [pid_gains_for_bandwidth(x, a) for x in (w, w, 5.0)]
-            c = ControllerConfig(controller_type="pid", pid=PidConfig(*[tuple(v) for v in zip(*g)]))
+            gains = [tuple(v) for v in zip(*g, strict=True)]
+            c = ControllerConfig(controller_type="pid", pid=PidConfig(*gains))
             r = run_case(vehicle, c, "spread", False)
             rows.append(("pid", f"w {w:g} a {a:g}", r))
     for kind in ("ladrc", "pid"):

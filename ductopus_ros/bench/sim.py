@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """Simulator real-time factors: the core (no ROS) and the ROS graph in lockstep.
 
 Prints, for the core simulator at its default 1 kHz RK4:
@@ -9,7 +8,7 @@ and for the ROS graph: sim (lockstep, truth on `state`, /clock) + attitude_contr
 actuator_allocator on simulated time, armed and hovering, measured from /clock over wall time.
 Targets (issue 4): core closed loop >= 200x, ROS lockstep >= 1x.
 
-Usage: source env.sh; ROS_DOMAIN_ID=<id> python scripts/bench_sim.py [--seconds 20] [--ros-seconds 10]
+Usage: source env.sh; ROS_DOMAIN_ID=<id> python -m ductopus_ros.bench.sim [--seconds 20] [--ros-seconds 10]
 """
 from __future__ import annotations
 
@@ -17,19 +16,15 @@ import argparse
 import os
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from ductopus_ros.core.allocation import Allocator  # noqa: E402
-from ductopus_ros.core.controller import AttitudeController, Setpoint  # noqa: E402
-from ductopus_ros.core.params import VehicleParams  # noqa: E402
-from ductopus_ros.core.simulator import (CoreClosedLoop, InitialParams, SimConfig,  # noqa: E402
-                                         Simulator)
+from ductopus_ros.bench import ROOT
+from ductopus_ros.core.allocation import Allocator
+from ductopus_ros.core.controller import AttitudeController, Setpoint
+from ductopus_ros.core.params import VehicleParams
+from ductopus_ros.core.simulator import CoreClosedLoop, InitialParams, SimConfig, Simulator
 
 V = VehicleParams()
 HOVER = SimConfig(initial=InitialParams(altitude_m=1.0, hovering=True))
@@ -131,10 +126,10 @@ def _cpu_s(pid: int) -> float:
 def bench_ros(seconds: float) -> float | None:
     """Start the three nodes, arm, hover; return the lockstep real-time factor (or None)."""
     import rclpy
+    from ductopus_interfaces.msg import AttitudeSetpoint
     from rosgraph_msgs.msg import Clock
     from std_srvs.srv import SetBool
 
-    from ductopus_interfaces.msg import AttitudeSetpoint
     from ductopus_ros import names
 
     lib = Path(os.environ.get("DUCTOPUS_LIB", ROOT / "install/ductopus_ros/lib/ductopus_ros"))
@@ -177,13 +172,12 @@ def bench_ros(seconds: float) -> float | None:
             return None
         clock.clear()
         cpu0s = [_cpu_s(p.pid) for p in procs]
-        cpu0 = sum(cpu0s)
         t_end = time.monotonic() + max(60.0, 30.0 * seconds)   # give up on a stalled graph
         while time.monotonic() < t_end and (not clock or clock[-1][1] - clock[0][1] < seconds):
             rclpy.spin_once(node, timeout_sec=0.05)
         if len(clock) < 2:
             return None
-        cpus = [_cpu_s(p.pid) - c for p, c in zip(procs, cpu0s)]
+        cpus = [_cpu_s(p.pid) - c for p, c in zip(procs, cpu0s, strict=True)]
         cpu = sum(cpus)
         (w0, s0), (w1, s1) = clock[0], clock[-1]
         steps = len(clock)
@@ -191,7 +185,7 @@ def bench_ros(seconds: float) -> float | None:
               f"{steps} /clock steps, {(w1 - w0) / steps * 1e3:.2f} ms wall per 5 ms step; "
               f"the three nodes used {cpu:.2f} s CPU ({cpu / steps * 1e3:.2f} ms per step, "
               f"CPU-bound real-time factor {(s1 - s0) / max(cpu, 1e-9):.2f}x)")
-        steps_ms = ", ".join(f"{exe} {c / steps * 1e3:.2f}" for exe, c in zip(cmds, cpus))
+        steps_ms = ", ".join(f"{exe} {c / steps * 1e3:.2f}" for exe, c in zip(cmds, cpus, strict=True))
         print(f"    CPU per lockstep step (ms): {steps_ms}")
         return (s1 - s0) / (w1 - w0)
     finally:
