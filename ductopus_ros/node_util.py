@@ -16,8 +16,8 @@ from typing import Any, Callable, Mapping, TypeVar
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from .core import params as P
 from .lean_executor import LeanExecutor
@@ -267,7 +267,8 @@ def diagnostic_status(node: Node, level: int | bytes, message: str, values: Mapp
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
     return DiagnosticStatus(
-        level=level if isinstance(level, bytes) else bytes([level]), name=name or node.get_fully_qualified_name(), message=message,
+        level=level if isinstance(level, bytes) else bytes([level]),
+        name=name or node.get_fully_qualified_name(), message=message,
         hardware_id="ductopus",
         values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()])
 

@@ -21,10 +21,10 @@ import threading
 import time
 
 import rclpy
+from ductopus_interfaces.msg import AttitudeState, EsoState
 from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import SetBool
 
-from ductopus_interfaces.msg import AttitudeState, EsoState
 from ductopus_ros import names
 
 

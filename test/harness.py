@@ -175,6 +175,7 @@ class RosPeer:
 
     def __init__(self, name: str = "test_peer", namespace: str = "") -> None:
         import rclpy
+
         from ductopus_ros.lean_executor import LeanExecutor
 
         self._rclpy = rclpy

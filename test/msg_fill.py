@@ -59,7 +59,7 @@ def _value(t: Any, rng: random.Random) -> Any:
 def fill(msg: Any, rng: random.Random | None = None) -> Any:
     """Set every field of ``msg`` to a random value; returns ``msg``."""
     rng = rng or random.Random(0)
-    for name, t in zip(msg.get_fields_and_field_types(), msg.SLOT_TYPES):
+    for name, t in zip(msg.get_fields_and_field_types(), msg.SLOT_TYPES, strict=True):
         setattr(msg, name, _value(t, rng))
     return msg
 
@@ -86,7 +86,7 @@ def differences(a: Any, b: Any, path: str = "") -> list[str]:
         if len(a) != len(b):
             return [f"{path}: length {len(a)} != {len(b)}"]
         out = []
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             out += differences(x, y, f"{path}[{i}]")
         return out
     if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):

@@ -11,22 +11,21 @@ import time
 from pathlib import Path
 
 import pytest
+from ductopus_interfaces.msg import AttitudeSetpoint, AttitudeState, EsoState, SlotArray, SlotState
 from mcap_ros2.reader import read_ros2_messages
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.duration import Duration
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader as Rosbag2Reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-from ductopus_interfaces.msg import AttitudeSetpoint, AttitudeState, EsoState, SlotArray, SlotState
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from harness import LIB, NodeProcess, wait_until
 from ductopus_ros import names
 from ductopus_ros.core import msg_definitions as md
 from ductopus_ros.core import rosbag2 as rb
+from harness import LIB, NodeProcess, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = "ductopus_ros.bench.record"   # its --publisher, run as python -m from ROOT
@@ -202,7 +201,7 @@ def test_kill9_then_recover_keeps_everything_up_to_last_chunk(peer, procs, tmp_p
     pub.kill()
     pub.wait(10)
     assert not (bag / "metadata.yaml").exists()
-    with pytest.raises(Exception):
+    with pytest.raises(FileNotFoundError, match="metadata"):
         Rosbag2Reader(bag).open()
     on_disk = len(rb.scan_mcap(mcap).messages)
     out = subprocess.run([str(LIB / "bag_recover"), str(bag), "--quiet"], capture_output=True,
@@ -223,9 +222,10 @@ def test_kill9_then_recover_keeps_everything_up_to_last_chunk(peer, procs, tmp_p
 def _write_replay_bag(path: Path, duration_s: float) -> tuple[Path, int]:
     t0 = 1_700_000_000_000_000_000
     with rb.BagWriter(path) as w:
-        for name, ty, qos in ((names.STATE, "ductopus_interfaces/msg/AttitudeState", names.QOS_STREAM),
-                              (names.SETPOINT, "ductopus_interfaces/msg/AttitudeSetpoint", names.QOS_RELIABLE),
-                              (names.SLOT_STATE, "ductopus_interfaces/msg/SlotArray", names.QOS_LATCHED)):
+        for name, ty, qos in (
+                (names.STATE, "ductopus_interfaces/msg/AttitudeState", names.QOS_STREAM),
+                (names.SETPOINT, "ductopus_interfaces/msg/AttitudeSetpoint", names.QOS_RELIABLE),
+                (names.SLOT_STATE, "ductopus_interfaces/msg/SlotArray", names.QOS_LATCHED)):
             rel = "best_effort" if qos.reliability == ReliabilityPolicy.BEST_EFFORT else "reliable"
             dur = "transient_local" if qos.durability.name == "TRANSIENT_LOCAL" else "volatile"
             w.add_topic(rb.TopicInfo("/" + name, ty, md.concatenated_definition(ty),
@@ -335,7 +335,7 @@ def test_play_rate_offset_pause_and_toggle(peer, procs, tmp_path: Path) -> None:
     wait_until(lambda: sum(t > t_paused for t in clock.times) >= 40, 10,
                what="0.2 s of /clock while paused")
     frozen = {c.clock.sec * 10**9 + c.clock.nanosec
-              for c, t in zip(list(clock.messages), list(clock.times)) if t > t_paused}
+              for c, t in zip(list(clock.messages), list(clock.times), strict=False) if t > t_paused}
     assert len(frozen) == 1
     t_resume = time.time()
     assert peer.call(Trigger, names.BAG_TOGGLE_PAUSED, Trigger.Request()).message == "resumed"
@@ -356,8 +356,9 @@ def test_play_rate_offset_pause_and_toggle(peer, procs, tmp_path: Path) -> None:
 
 def test_qos_rules_match_rosbag2_adaptation(tmp_path: Path) -> None:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy
-    from ductopus_ros.nodes.bag_record import adapt_request, load_qos_overrides, record_of
+
     from ductopus_ros.nodes.bag_play import offer_for_replay
+    from ductopus_ros.nodes.bag_record import adapt_request, load_qos_overrides, record_of
 
     latched, stream = names.QOS_LATCHED, names.QOS_STREAM
     # request: reliable / transient local only when every publisher offers it; keep-all history

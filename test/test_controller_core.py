@@ -4,13 +4,24 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from itertools import pairwise
 
 import numpy as np
 import pytest
 
 from ductopus_ros.core.controller import (
-    MODE_ARMED, MODE_DISARMED, MODE_EMERGENCY, MODE_FAILSAFE, THRUST_ALTITUDE, AttitudeController,
-    ControllerConfig, LadrcConfig, ReferenceConfig, SchedulingConfig, Setpoint, StateSample,
+    MODE_ARMED,
+    MODE_DISARMED,
+    MODE_EMERGENCY,
+    MODE_FAILSAFE,
+    THRUST_ALTITUDE,
+    AttitudeController,
+    ControllerConfig,
+    LadrcConfig,
+    ReferenceConfig,
+    SchedulingConfig,
+    Setpoint,
+    StateSample,
 )
 from ductopus_ros.core.params import ParameterError, VehicleParams, from_flat, read_parameter_file
 from harness import CONFIG
@@ -99,7 +110,7 @@ def test_failsafe_after_three_missing_frames_levels_ramps_and_disarms() -> None:
         thrusts.append(out.thrust_n)
     assert thrusts[-1] == pytest.approx(0.8 * V.hover_thrust_n, rel=1e-6)
     assert abs(out.eso.reference[0]) < 1e-4 and abs(out.eso.reference[1]) < 1e-4   # levelled
-    assert all(a >= b - 1e-12 for a, b in zip(thrusts, thrusts[1:]))       # monotone ramp down
+    assert all(a >= b - 1e-12 for a, b in pairwise(thrusts))       # monotone ramp down
     # a returning state does not end the failsafe: latched
     tr = t0 + 1.0
     out = c.step(tr, sample(tr), sp)
@@ -249,7 +260,7 @@ def test_altitude_hold_rejects_an_added_mass_and_estimates_it() -> None:
 def test_reference_shaping_reaches_a_step_without_overshoot_and_limits() -> None:
     c, t = armed_controller()
     sp = Setpoint(roll=math.radians(10.0), thrust_n=V.hover_thrust_n)
-    refs, rates = [], []
+    refs = []
     for k in range(1, 300):
         out = c.step(t + k * 0.005, None if k % 2 else sample(t + k * 0.005), sp)
         refs.append(out.eso.reference[0])

@@ -23,10 +23,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from harness import ROOT
 from ductopus_ros import names
 from ductopus_ros.core import scenario as S
 from ductopus_ros.tools.demo_graph import Graph, GraphOptions, check_bag
+from harness import ROOT
 
 SCENARIOS = ROOT / "config" / "scenarios"
 

@@ -8,8 +8,14 @@ import numpy as np
 import pytest
 
 from ductopus_ros.core import frames as F
-from ductopus_ros.core.dynamics import (GroundParams, GustParams, Gusts, PhysicsParams, RigidBody,
-                                        inertia_matrix)
+from ductopus_ros.core.dynamics import (
+    GroundParams,
+    GustParams,
+    Gusts,
+    PhysicsParams,
+    RigidBody,
+    inertia_matrix,
+)
 from ductopus_ros.core.params import VehicleParams
 
 V = VehicleParams()
@@ -136,7 +142,9 @@ def test_gusts_are_seeded_with_the_configured_spread():
     c = Gusts(p, 0.001, seed=8)
     xs = []
     for _ in range(60000):
-        a.advance(); b.advance(); c.advance()
+        a.advance()
+        b.advance()
+        c.advance()
         xs.append(a.force_ned[0])
     assert a.force_ned == b.force_ned and a.torque_frd == b.torque_frd
     assert a.force_ned != c.force_ned

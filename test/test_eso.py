@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 
 from ductopus_ros.core.eso import (
-    ExtendedStateObserver, continuous_gains, current_gains, wrap_pi,
+    ExtendedStateObserver,
+    continuous_gains,
+    current_gains,
+    wrap_pi,
 )
 
 

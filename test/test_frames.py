@@ -50,7 +50,8 @@ def test_composed_yaw_then_pitch_then_roll_matches_the_rotation_matrix_product()
     assert close(F.quat_to_rotmat(q), rz @ ry @ rx)
     assert close(F.euler_zyx_from_quat(q), [roll, pitch, yaw])
     # the same rotation composed from axis-angle quaternions
-    qc = F.quat_mul(F.quat_mul(F.quat_from_axis_angle([0, 0, 1], yaw), F.quat_from_axis_angle([0, 1, 0], pitch)),
+    qc = F.quat_mul(F.quat_mul(F.quat_from_axis_angle([0, 0, 1], yaw),
+                               F.quat_from_axis_angle([0, 1, 0], pitch)),
                     F.quat_from_axis_angle([1, 0, 0], roll))
     assert same_rotation(q, qc)
     # yaw 90 then pitch 30: the nose points east and up

@@ -12,7 +12,13 @@ import pytest
 from ductopus_ros.core import bench_data
 from ductopus_ros.core.bench_data import BenchConfig
 from ductopus_ros.core.identify import (
-    BadLogError, IdentifyOptions, identify, recovery_errors, robust_linear_fit, t_quantile)
+    BadLogError,
+    IdentifyOptions,
+    identify,
+    recovery_errors,
+    robust_linear_fit,
+    t_quantile,
+)
 from ductopus_ros.core.params import load_vehicle
 from ductopus_ros.tools import identify as tool
 from harness import LIB, VEHICLE_PARAMS

@@ -4,11 +4,11 @@ from __future__ import annotations
 import random
 import subprocess
 
+import ductopus_interfaces.msg as M
+import ductopus_interfaces.srv as S
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
-import ductopus_interfaces.msg as M
-import ductopus_interfaces.srv as S
 from ductopus_ros import names
 from harness import ROOT, NodeProcess
 from msg_fill import as_plain, differences, fill
@@ -62,12 +62,13 @@ def test_each_custom_type_crosses_between_two_processes_intact(peer, procs):
         out = peer.collect(cls, f"{names.ECHO_OUT}/{name}", names.QOS_RELIABLE)
         pub = peer.publisher(cls, f"{names.ECHO_IN}/{name}", names.QOS_RELIABLE)
         from harness import wait_until
-        wait_until(lambda: pub.get_subscription_count() > 0 and out.sub.get_publisher_count() > 0,
+        wait_until(lambda pub=pub, out=out: (pub.get_subscription_count() > 0
+                                             and out.sub.get_publisher_count() > 0),
                    10.0, what=f"echo of {name} to be matched")
         sent = [fill(cls(), random.Random(100 * i + k)) for k in range(3)]
         for m in sent:
             pub.publish(m)
         got = out.wait_count(3, timeout=10.0)
-        for a, b in zip(sent, got):
+        for a, b in zip(sent, got, strict=False):   # got: the first 3 or more
             assert differences(as_plain(a), as_plain(b)) == [], name
     echo.stop_clean()

@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from harness import LIB, ROOT, NodeProcess, wait_until
 from ductopus_ros import names
 from ductopus_ros.core.params import flatten, read_parameter_file
+from harness import LIB, ROOT, NodeProcess, wait_until
 
 LAUNCH = ROOT / "launch"
 FILES = ["ductopus_sim.launch.xml", "ductopus_hardware.launch.xml"]
@@ -107,7 +107,7 @@ def _free_port() -> int:
 def _loopback(params: dict) -> dict:
     """Same keys, but ports and devices that cannot clash with other runs or need hardware."""
     out = dict(params)
-    for k, v in params.items():
+    for k in params:
         if k.endswith("_port"):
             out[k] = _free_port()
         if k in ("board.connection",):
@@ -133,8 +133,8 @@ def test_parameters_set_by_the_launch_files_are_declared_by_the_nodes(peer, proc
     for launch_file, n, ns, proc in started:
         proc.wait_discoverable(peer, timeout=60.0)
         base = f"{ns}/{n['name']}"
-        reply = wait_until(lambda: peer.call(ListParameters, f"{base}/list_parameters",
-                                             ListParameters.Request(), timeout=20.0),
+        reply = wait_until(lambda base=base: peer.call(ListParameters, f"{base}/list_parameters",
+                                                       ListParameters.Request(), timeout=20.0),
                            30.0, 0.5, f"{base}/list_parameters")
         declared = set(reply.result.names)
         wanted: dict[str, str] = {}
@@ -158,11 +158,12 @@ def test_parameters_set_by_the_launch_files_are_declared_by_the_nodes(peer, proc
         if check:
             got = peer.call(GetParameters, f"{base}/get_parameters",
                             GetParameters.Request(names=list(check)), timeout=20.0)
-            for (k, v), pv in zip(check.items(), got.values):
+            for (k, v), pv in zip(check.items(), got.values, strict=True):
                 value = {1: pv.bool_value, 2: pv.integer_value, 3: pv.double_value,
                          4: pv.string_value}.get(pv.type)
                 if isinstance(v, float) or isinstance(value, float):
-                    assert value == pytest.approx(float(v)), f"{n['exec']}: {k} = {value!r}, launch sets {v!r}"
+                    assert value == pytest.approx(float(v)), \
+                        f"{n['exec']}: {k} = {value!r}, launch sets {v!r}"
                 else:
                     assert value == v, f"{n['exec']}: {k} = {value!r}, launch sets {v!r}"
     for _, _, _, proc in started:

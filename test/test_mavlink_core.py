@@ -14,16 +14,23 @@ import time
 import numpy as np
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("MAVLINK20", "1")  # pymavlink reads it on import: the E402 imports below
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 from ductopus_ros.core import params as P  # noqa: E402
 from ductopus_ros.core.board_standin import BoardStandin  # noqa: E402
-from ductopus_ros.core.mavlink_link import (SLOT_CONFIRMED, SLOT_FAULT, BridgeParams,  # noqa: E402
-                                            LinkParams, MavlinkLink, SigningKeyError,
-                                            load_signing_key, sequence_gap, stamp_to_usec)
-from ductopus_ros.core.mavlink_maps import (ActuatorMap, MagnetMap, MavlinkMaps,  # noqa: E402
-                                            RcMap)
+from ductopus_ros.core.mavlink_link import (  # noqa: E402
+    SLOT_CONFIRMED,
+    SLOT_FAULT,
+    BridgeParams,
+    LinkParams,
+    MavlinkLink,
+    SigningKeyError,
+    load_signing_key,
+    sequence_gap,
+    stamp_to_usec,
+)
+from ductopus_ros.core.mavlink_maps import ActuatorMap, MagnetMap, MavlinkMaps, RcMap  # noqa: E402
 from harness import CONFIG  # noqa: E402
 
 KEY = bytes(range(32))
@@ -202,8 +209,9 @@ def test_magnet_command_is_acked_applied_and_reported_back():
         link.set_magnets([0, 0, 1.0, 0.6, 0, 0, 0, 0], time.monotonic())
         loop.until(lambda: link.magnet_states()[2:4] == (SLOT_CONFIRMED,) * 2, what="ACKs")
         np.testing.assert_allclose(board.inputs().magnet_duty, [0, 0, 1.0, 0.6, 0, 0, 0, 0])
-        loop.until(lambda: np.allclose(np.nan_to_num(link.status(time.monotonic()).magnet_duty_reported, nan=-1),
-                                       [0, 0, 1.0, 0.6, 0, 0, 0, 0]), what="SERVO_OUTPUT_RAW")
+        loop.until(lambda: np.allclose(
+            np.nan_to_num(link.status(time.monotonic()).magnet_duty_reported, nan=-1),
+            [0, 0, 1.0, 0.6, 0, 0, 0, 0]), what="SERVO_OUTPUT_RAW")
         s = link.status(time.monotonic())
         assert s.command_failures == 0 and s.command_retries == 0
         assert 0.0 < s.rtt_s < 0.1

@@ -18,7 +18,7 @@ import time
 import numpy as np
 import pytest
 
-os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("MAVLINK20", "1")  # pymavlink reads it on import: the E402 imports below
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 from ductopus_ros import names  # noqa: E402
@@ -314,7 +314,7 @@ def test_bridge_refuses_to_start_when_signing_required_without_a_usable_key(tmp_
                           "chmod 600")):
         p = bridge(9, **params)
         procs.append(p.start())
-        wait_until(lambda: not p.running(), 30.0, what="bridge to exit")
+        wait_until(lambda p=p: not p.running(), 30.0, what="bridge to exit")
         assert p.proc.returncode == 2, p.log()
         assert text in p.log() and "Traceback" not in p.log()
 
@@ -432,7 +432,7 @@ def test_closed_loop_hovers_through_mavlink(peer, procs):
     actuator_allocator + mavlink_bridge: arm through control/arm, take off with altitude hold to
     1 m, then 2 s of simulated hover within 1 deg of level and +-5 cm; every
     actuator target crossed the MAVLink link (board/status counts them, board reports armed)."""
-    from ductopus_interfaces.msg import AttitudeSetpoint, AttitudeState, BoardStatus
+    from ductopus_interfaces.msg import AttitudeSetpoint, AttitudeState
     from std_srvs.srv import SetBool
 
     port = _free_udp_port()

@@ -9,9 +9,17 @@ import pytest
 
 from ductopus_ros.core import frames as F
 from ductopus_ros.core import params as P
-from ductopus_ros.core.mocap_pipeline import (ClockMapper, FilterParams, HealthParams,
-                                              LatencyStats, MocapIngestParams, MocapPipeline,
-                                              PoseSample, motive_to_ned, ned_to_motive)
+from ductopus_ros.core.mocap_pipeline import (
+    ClockMapper,
+    FilterParams,
+    HealthParams,
+    LatencyStats,
+    MocapIngestParams,
+    MocapPipeline,
+    PoseSample,
+    motive_to_ned,
+    ned_to_motive,
+)
 
 S45 = math.sqrt(0.5)
 

@@ -18,9 +18,9 @@ from typing import Any, Sequence
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from ductopus_interfaces.msg import AttitudeState
 from geometry_msgs.msg import PoseStamped
 
-from ductopus_interfaces.msg import AttitudeState
 from ductopus_ros import names
 from ductopus_ros.core import frames as F
 from harness import NodeProcess, wait_until

@@ -11,7 +11,6 @@ import math
 
 import pytest
 import yaml
-
 from ductopus_interfaces.msg import ActuatorCommand, AttitudeState, EsoState, SlotArray
 from ductopus_interfaces.srv import AttachLoad
 from ductopus_interfaces.srv import SetSlot as SetSlotSrv
@@ -38,8 +37,8 @@ def test_two_namespaced_vehicles_in_one_sim_do_not_cross_talk(peer, procs, tmp_p
                              params_files=[CONFIG / "sim.yaml", sim_params]).start())
     for ns in VEHICLES:
         procs += [
-            NodeProcess("mocap_ingest", namespace=ns, log_dir=tmp_path, params_files=[CONFIG / "mocap_ingest.yaml"],
-                        params={"source": "topic"}).start(),
+            NodeProcess("mocap_ingest", namespace=ns, log_dir=tmp_path,
+                        params_files=[CONFIG / "mocap_ingest.yaml"], params={"source": "topic"}).start(),
             NodeProcess("attitude_controller", namespace=ns,
                         params_files=[CONFIG / "attitude_controller.yaml"]).start(),
             NodeProcess("actuator_allocator", namespace=ns,
@@ -103,8 +102,9 @@ def test_two_namespaced_vehicles_in_one_sim_do_not_cross_talk(peer, procs, tmp_p
         assert "/" + name not in topics, f"/{name} leaked into the root namespace"
         assert all(topic(ns, name) in topics for ns in VEHICLES)
     # the armed vehicle keeps its attitude with the load while the other one stays put
-    ok = state["ductopus1"].wait_for(lambda m: abs(m.roll) < math.radians(5) and abs(m.pitch) < math.radians(5),
-                                     20.0, "ductopus1 level")
+    ok = state["ductopus1"].wait_for(
+        lambda m: abs(m.roll) < math.radians(5) and abs(m.pitch) < math.radians(5),
+        20.0, "ductopus1 level")
     assert ok
     for n in procs:
         n.stop_clean()

@@ -57,7 +57,7 @@ def test_real_model_definitions_decode_to_readme_values():
     assert isinstance(rb, N.RigidBodyDescription)
     assert (rb.name, rb.id, rb.parent_id, rb.offset) == ("RaceQuad", 2, -1, (0.0, 0.0, 0.0))
     assert len(rb.marker_positions) == 5
-    for got, want in zip(rb.marker_positions[0], (0.16115899, 0.0350516, -0.0321813)):
+    for got, want in zip(rb.marker_positions[0], (0.16115899, 0.0350516, -0.0321813), strict=True):
         assert close(got, want)
     assert isinstance(ms, N.MarkerSetDescription) and ms.name == "RaceQuad"
     assert ms.marker_names == tuple(f"Marker{i}" for i in range(1, 6))
@@ -73,16 +73,16 @@ def test_real_frame_decodes_to_readme_values():
     assert len(f.rigid_bodies) == 1
     rb = f.rigid_bodies[0]
     assert rb.id == 2 and rb.tracking_valid
-    for got, want in zip(rb.position, (0.1744466, 1.4471314, -0.7343040)):
+    for got, want in zip(rb.position, (0.1744466, 1.4471314, -0.7343040), strict=True):
         assert close(got, want)
-    for got, want in zip(rb.orientation, (-0.05459423, 0.5099482, 0.04370357, -0.8573577)):
+    for got, want in zip(rb.orientation, (-0.05459423, 0.5099482, 0.04370357, -0.8573577), strict=True):
         assert close(got, want)
     assert rb.orientation[3] < 0.0
     assert close(rb.mean_error_m, 0.0005152203)
     assert f.skeletons == () and len(f.labeled_markers) == 6
     first, last = f.labeled_markers[0], f.labeled_markers[-1]
     assert (first.model_id, first.marker_id, first.params) == (2, 1, 10)
-    for got, want in zip(first.position, (0.1272162, 1.5050275, -0.8858284)):
+    for got, want in zip(first.position, (0.1272162, 1.5050275, -0.8858284), strict=True):
         assert close(got, want)
     assert close(first.size, 0.02143982) and close(first.residual, 0.0002074828)
     assert (last.model_id, last.marker_id) == (0, 50007)
@@ -329,7 +329,10 @@ def test_models_changed_frame_triggers_a_new_model_request_and_new_id():
         cl = NatNetClient(NatNetClientConfig(command_port=srv.command_port))
         try:
             n = iter(range(1, 10 ** 6))
-            send = lambda: srv.send_frame(next(n), 1.0, (0, 0, 0), (0, 0, 0, 1.0), True)  # noqa: E731
+
+            def send():
+                return srv.send_frame(next(n), 1.0, (0, 0, 0), (0, 0, 0, 1.0), True)
+
             run_until(cl, srv, lambda f: len(f) >= 2, send=send)
             requests = cl.stats.model_requests
             srv.set_rigid_bodies({"other": 1, "ductopus": 5})

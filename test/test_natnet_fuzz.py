@@ -12,14 +12,22 @@ from typing import Iterator
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-
 from ductopus_interfaces.msg import AttitudeState
+from test_mocap_process import (
+    ANGLE_TOL_RAD,
+    RATE_HZ,
+    Streamer,
+    diag_values,
+    euler_err,
+    start_node,
+    wait_diag,
+    wobble,
+)
+
 from ductopus_ros import names
 from ductopus_ros.core import frames as F
 from ductopus_ros.core import natnet as N
 from ductopus_ros.core.mocap_pipeline import ned_to_motive
-from test_mocap_process import (ANGLE_TOL_RAD, RATE_HZ, Streamer, diag_values, euler_err,
-                                start_node, wait_diag, wobble)
 
 TESTDATA = Path(__file__).resolve().parent / "data" / "natnet"   # see its README.md
 CODEC_PACKETS = 100_000
@@ -188,7 +196,8 @@ def test_live_node_counts_every_bad_packet_and_keeps_tracking(peer, procs):
             chunk = packets[i:i + LIVE_CHUNK]
             assert st.ask("raw", chunk, LIVE_RATE_PPS, timeout=60.0) == ("raw", len(chunk))
             try:
-                after = wait_diag(diag, lambda d: int(d["packets"]) >= packets0 + i + len(chunk),
+                want = packets0 + i + len(chunk)
+                after = wait_diag(diag, lambda d, want=want: int(d["packets"]) >= want,
                                   30, "the node to read the chunk")
             except TimeoutError as exc:
                 d = diag_values(diag)

@@ -20,8 +20,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from ductopus_interfaces.msg import EsoState
+
 from ductopus_ros import names
 from harness import CONFIG, NodeProcess
 
@@ -104,7 +104,8 @@ def test_ground_vehicle_split_over_veth_and_link_cut_triggers_then_clears_failsa
             "board.mode": "mavlink", "board.connection": f"udpin:127.0.0.1:{mav_port}",
             "natnet.enabled": True, "natnet.bind_address": veh_addr,
             "natnet.command_port": 1510, "natnet.data_port": 1511}),
-        NodeProcess("mavlink_bridge", prefix=on_vehicle, log_dir=tmp_path, params_files=[CONFIG / "mavlink_bridge.yaml"],
+        NodeProcess("mavlink_bridge", prefix=on_vehicle, log_dir=tmp_path,
+                    params_files=[CONFIG / "mavlink_bridge.yaml"],
                     params={"link.connection": f"udpout:127.0.0.1:{mav_port}"}),
         NodeProcess("attitude_controller", prefix=on_vehicle, log_dir=tmp_path,
                     params_files=[CONFIG / "attitude_controller.yaml"]),
@@ -113,10 +114,12 @@ def test_ground_vehicle_split_over_veth_and_link_cut_triggers_then_clears_failsa
     ]
     bag = tmp_path / "ground_bag"
     ground = [
-        NodeProcess("mocap_ingest", prefix=on_ground, log_dir=tmp_path, params_files=[CONFIG / "mocap_ingest.yaml"], params={
-            "source": "natnet", "natnet.server_address": veh_addr, "natnet.command_port": 1510,
-            "natnet.local_interface": gnd_addr}),
-        NodeProcess("slot_manager", prefix=on_ground, log_dir=tmp_path, params_files=[CONFIG / "slot_manager.yaml"]),
+        NodeProcess("mocap_ingest", prefix=on_ground, log_dir=tmp_path,
+                    params_files=[CONFIG / "mocap_ingest.yaml"], params={
+                        "source": "natnet", "natnet.server_address": veh_addr,
+                        "natnet.command_port": 1510, "natnet.local_interface": gnd_addr}),
+        NodeProcess("slot_manager", prefix=on_ground, log_dir=tmp_path,
+                    params_files=[CONFIG / "slot_manager.yaml"]),
         NodeProcess("bag_record", prefix=on_ground, vehicle_params=False, log_dir=tmp_path,
                     args=["-o", str(bag), names.STATE, names.ESO, names.ACTUATORS]),
     ]

@@ -186,7 +186,7 @@ def test_loads_fall_under_upward_acceleration_when_the_hold_fails():
     # it fell as the climb acceleration reached the limit (the rotors spin up with their lag)
     accel_up = -sim.true_state().accel_ned[2]
     assert G + accel_up == pytest.approx(s_fall, abs=0.3)
-    assert [l.slots for l in sim.loads] == [(4, 5)]
+    assert [load.slots for load in sim.loads] == [(4, 5)]
 
 
 def test_loads_are_not_released_by_free_fall():

@@ -10,10 +10,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ductopus_interfaces.msg import (
+    ActuatorCommand,
+    AttitudeSetpoint,
+    AttitudeState,
+    EsoState,
+    SlotArray,
+    SlotState,
+)
 from rclpy.serialization import serialize_message
 
-from ductopus_interfaces.msg import (ActuatorCommand, AttitudeSetpoint, AttitudeState, EsoState,
-                                     SlotArray, SlotState)
 from ductopus_ros import names
 from ductopus_ros.core import msg_definitions as md
 from ductopus_ros.core import rosbag2 as rb
@@ -85,7 +91,7 @@ def test_stages_follow_load_attach_events_within_one_sample(flight_bag: Path) ->
     events = plot_bag.attach_events(data.loads)
     assert data.loads_source == "/" + names.SIM_LOADS
     assert [e.text for e in events] == ["+25 g", "+35 g", "+45 g", "+65 g"]
-    for e, (ta, total) in zip(events, ATTACH):
+    for e, (ta, total) in zip(events, ATTACH, strict=True):
         assert abs(e.t - ta) <= 1.0 / RATE_HZ + 1e-6
         assert e.total_kg == pytest.approx(total)
     stages = plot_bag.stages_from_events(events, DURATION_S)
@@ -102,7 +108,7 @@ def plotted(flight_bag: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple
 def test_rms_and_peak_error_per_stage_match_analytic_values(plotted: tuple[dict, Path]) -> None:
     doc, out = plotted
     assert len(doc["stages"]) == 5
-    for s, amp in zip(doc["stages"], ROLL_ERR):
+    for s, amp in zip(doc["stages"], ROLL_ERR, strict=True):
         assert s["samples"] == pytest.approx(400, abs=2)
         # sinusoid sampled at 50 points per period: RMS A/sqrt(2) within 1 %, peak A within 1 %
         assert s["rms_deg"]["roll"] == pytest.approx(math.degrees(amp) / math.sqrt(2), rel=0.01)

@@ -11,15 +11,15 @@ from pathlib import Path
 
 import pytest
 import yaml
+from ductopus_interfaces.msg import AttitudeState, SlotArray, SlotState
 from mcap.reader import make_reader
 from mcap_ros2.reader import read_ros2_messages
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader as Rosbag2Reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-from ductopus_interfaces.msg import AttitudeState, SlotArray, SlotState
 from std_msgs.msg import UInt64
+
 from ductopus_ros.core import msg_definitions as md
 from ductopus_ros.core import rosbag2 as rb
 
@@ -226,7 +226,7 @@ def test_truncated_file_recovers_every_complete_chunk(tmp_path: Path, cut_into_c
     cut = sizes[6] + cut_into_chunk                      # 7 complete chunks, then a partial one
     os.truncate(mcap, cut)
     assert not (bag / "metadata.yaml").exists()
-    with pytest.raises(Exception):
+    with pytest.raises(FileNotFoundError, match="metadata"):
         Rosbag2Reader(bag).open()
     report = rb.recover_bag(bag)
     assert report.messages_kept == 700 and report.per_topic == {"/n": 700}

@@ -8,12 +8,19 @@ import time
 
 import numpy as np
 import pytest
+from ductopus_interfaces.msg import (
+    ActuatorCommand,
+    AttitudeSetpoint,
+    AttitudeState,
+    BoardStatus,
+    MagnetCommand,
+    SlotArray,
+    SlotState,
+)
+from ductopus_interfaces.srv import AttachLoad
 from geometry_msgs.msg import PoseStamped
 from std_srvs.srv import SetBool, Trigger
 
-from ductopus_interfaces.msg import (ActuatorCommand, AttitudeSetpoint, AttitudeState,
-                                     BoardStatus, MagnetCommand, SlotArray, SlotState)
-from ductopus_interfaces.srv import AttachLoad
 from ductopus_ros import names
 from ductopus_ros.core import frames as F
 from ductopus_ros.core.params import VehicleParams

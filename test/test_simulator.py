@@ -15,8 +15,14 @@ from ductopus_ros.core.controller import AttitudeController, Setpoint
 from ductopus_ros.core.dynamics import GustParams
 from ductopus_ros.core.mocap_emulator import MocapEmulator, MocapParams
 from ductopus_ros.core.params import VehicleParams
-from ductopus_ros.core.simulator import (ActuatorDemand, ActuatorParams, CoreClosedLoop,
-                                         InitialParams, SimConfig, Simulator)
+from ductopus_ros.core.simulator import (
+    ActuatorDemand,
+    ActuatorParams,
+    CoreClosedLoop,
+    InitialParams,
+    SimConfig,
+    Simulator,
+)
 
 V = VehicleParams()
 G = V.body.gravity_m_s2

@@ -11,15 +11,14 @@ import threading
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from std_srvs.srv import Trigger
-
 from ductopus_interfaces.msg import BoardStatus, EsoState, MagnetCommand, SlotArray, SlotState
 from ductopus_interfaces.srv import SetSlot
+from std_srvs.srv import Trigger
 
-from harness import CONFIG, NodeProcess, wait_until
 from ductopus_ros import names
 from ductopus_ros.core.attachment import load_torque_frd
 from ductopus_ros.core.params import SlotParams
+from harness import CONFIG, NodeProcess, wait_until
 
 SM_CONFIG = CONFIG / "slot_manager.yaml"
 

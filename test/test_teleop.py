@@ -9,8 +9,16 @@ import pytest
 
 from ductopus_ros.core import params as P
 from ductopus_ros.core.teleop import (
-    Action, PilotState, Teleop, TeleopParams, VehicleFeedback, apply_deadband, apply_expo,
-    shape_stick, throttle_to_thrust)
+    Action,
+    PilotState,
+    Teleop,
+    TeleopParams,
+    VehicleFeedback,
+    apply_deadband,
+    apply_expo,
+    shape_stick,
+    throttle_to_thrust,
+)
 from harness import CONFIG
 
 # Default gamepad map: axes [yaw(0), throttle(1), roll(2), pitch(3)], buttons A=arm B=disarm Y=alt BACK=kill

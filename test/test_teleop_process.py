@@ -9,6 +9,7 @@ import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from ductopus_interfaces.msg import AttitudeSetpoint, AttitudeState
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
@@ -16,7 +17,6 @@ from sensor_msgs.msg import Joy
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
-from ductopus_interfaces.msg import AttitudeSetpoint, AttitudeState
 from ductopus_ros import names
 from harness import CONFIG, NodeProcess, wait_until
 

@@ -102,7 +102,8 @@ def hold_capacity_kg(n_magnets: int, magnet: MagnetParams, geometry: SlotParams,
     efficiency = magnet.pair_efficiency if n_magnets == 2 else 1.0
     f_e = magnet_force_n(duty, magnet) * efficiency
     k_f = magnet.friction_coefficient
-    per_magnet_weight = k_f * f_e / (magnet.hold_share + k_f * geometry.load_lever_m / geometry.contact_spacing_m)
+    per_magnet_weight = k_f * f_e / (magnet.hold_share
+                                     + k_f * geometry.load_lever_m / geometry.contact_spacing_m)
     return n_magnets * per_magnet_weight / gravity_m_s2
 
 

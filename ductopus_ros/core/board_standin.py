@@ -29,14 +29,13 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("MAVLINK20", "1")  # pymavlink reads it on import: the E402 imports below
 
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
-from .mavlink_link import (FORCE_DISARM_MAGIC, FRAME_BAD, FRAME_SIGNATURE,  # noqa: E402
-                           classify_frame, drain, sequence_gap)
+from .mavlink_link import FORCE_DISARM_MAGIC, FRAME_BAD, FRAME_SIGNATURE, classify_frame, drain, sequence_gap  # noqa: E402
 from .mavlink_maps import UINT16_MAX, MavlinkMaps  # noqa: E402
 
 

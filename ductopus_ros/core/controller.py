@@ -64,7 +64,8 @@ AXES = ("roll", "pitch", "yaw")
 
 def _pid_defaults(w: tuple[float, ...], a: float = 0.5) -> tuple[tuple[float, ...], ...]:
     g = [pid_gains_for_bandwidth(x, a) for x in w]
-    return tuple(round(v[0], 6) for v in g), tuple(round(v[1], 6) for v in g), tuple(round(v[2], 6) for v in g)
+    return (tuple(round(v[0], 6) for v in g), tuple(round(v[1], 6) for v in g),
+            tuple(round(v[2], 6) for v in g))
 
 
 # Defaults: tuned on the roll-axis model of simulate_roll_load_step (servo 20 ms lag + 860 unit/s

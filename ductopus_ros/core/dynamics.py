@@ -212,13 +212,15 @@ class RigidBody:
 
         def deriv(vx, vy, vz, qw, qx, qy, qz, wp, wq, wr, fbx, fby, fbz, fwx, fwy, fwz, tx, ty, tz):
             # R_ned_frd third column (thrust axis); the rest only if the body force has x/y parts
-            r02 = 2 * (qx * qz + qw * qy); r12 = 2 * (qy * qz - qw * qx); r22 = 1 - 2 * (qx * qx + qy * qy)
+            r02 = 2 * (qx * qz + qw * qy)
+            r12 = 2 * (qy * qz - qw * qx)
+            r22 = 1 - 2 * (qx * qx + qy * qy)
             if fbx or fby:
                 fx = (1 - 2 * (qy * qy + qz * qz)) * fbx + 2 * (qx * qy - qw * qz) * fby + r02 * fbz
                 fy = 2 * (qx * qy + qw * qz) * fbx + (1 - 2 * (qx * qx + qz * qz)) * fby + r12 * fbz
                 fz = 2 * (qx * qz - qw * qy) * fbx + 2 * (qy * qz + qw * qx) * fby + r22 * fbz
             else:
-                fx = r02 * fbz; fy = r12 * fbz; fz = r22 * fbz
+                fx, fy, fz = r02 * fbz, r12 * fbz, r22 * fbz
             hx = j00 * wp + j01 * wq + j02 * wr
             hy = j10 * wp + j11 * wq + j12 * wr
             hz = j20 * wp + j21 * wq + j22 * wr
@@ -238,15 +240,15 @@ class RigidBody:
             h = 0.5 * dt
             a1, b1, c1, e1, f1, g1, k1, l1, m1, n1 = deriv(
                 vx, vy, vz, qw, qx, qy, qz, wp, wq, wr, fbx, fby, fbz, fwx, fwy, fwz, tx, ty, tz)
-            vx2 = vx + h * a1; vy2 = vy + h * b1; vz2 = vz + h * c1
+            vx2, vy2, vz2 = vx + h * a1, vy + h * b1, vz + h * c1
             a2, b2, c2, e2, f2, g2, k2, l2, m2, n2 = deriv(
                 vx2, vy2, vz2, qw + h * e1, qx + h * f1, qy + h * g1, qz + h * k1,
                 wp + h * l1, wq + h * m1, wr + h * n1, fbx, fby, fbz, fwx, fwy, fwz, tx, ty, tz)
-            vx3 = vx + h * a2; vy3 = vy + h * b2; vz3 = vz + h * c2
+            vx3, vy3, vz3 = vx + h * a2, vy + h * b2, vz + h * c2
             a3, b3, c3, e3, f3, g3, k3, l3, m3, n3 = deriv(
                 vx3, vy3, vz3, qw + h * e2, qx + h * f2, qy + h * g2, qz + h * k2,
                 wp + h * l2, wq + h * m2, wr + h * n2, fbx, fby, fbz, fwx, fwy, fwz, tx, ty, tz)
-            vx4 = vx + dt * a3; vy4 = vy + dt * b3; vz4 = vz + dt * c3
+            vx4, vy4, vz4 = vx + dt * a3, vy + dt * b3, vz + dt * c3
             a4, b4, c4, e4, f4, g4, k4, l4, m4, n4 = deriv(
                 vx4, vy4, vz4, qw + dt * e3, qx + dt * f3, qy + dt * g3, qz + dt * k3,
                 wp + dt * l3, wq + dt * m3, wr + dt * n3, fbx, fby, fbz, fwx, fwy, fwz, tx, ty, tz)

@@ -240,7 +240,7 @@ class RcMap:
             return v
 
         axes = []
-        for ch, rev in zip(self.axis_channels, self.axis_reverse):
+        for ch, rev in zip(self.axis_channels, self.axis_reverse, strict=True):
             v = pulse(ch)
             a = 0.0 if v is None else (v - self.rc_center_us) / self.rc_half_range_us
             a = max(-1.0, min(1.0, a))

@@ -294,7 +294,7 @@ class MotiveServer:
         if tracking_valid and all(math.isfinite(c) for c in pos + quat):
             markers = tuple(
                 N.LabeledMarker(((rb_id & 0xFFFF) << 16) | (i + 1),
-                                tuple(p + d for p, d in zip(pos, _quat_rotate_xyzw(quat, m))),
+                                tuple(p + d for p, d in zip(pos, _quat_rotate_xyzw(quat, m), strict=True)),
                                 0.014, 0x0A, float(mean_error_m))
                 for i, m in enumerate(self.marker_offsets_m))
         secs = max(0.0, float(timestamp_s))

@@ -145,22 +145,22 @@ class Payloads:
     # --- mass properties ---------------------------------------------------------------------
     def _compute_mass_properties(self) -> MassProperties:
         m0 = self.vehicle.body.mass_kg
-        total = m0 + sum(l.mass_kg for l in self.loads)
-        moment = sum((l.mass_kg * l.position_frd for l in self.loads), np.zeros(3))
+        total = m0 + sum(load.mass_kg for load in self.loads)
+        moment = sum((load.mass_kg * load.position_frd for load in self.loads), np.zeros(3))
         c = moment / total
         j = self._j0 + point_mass_inertia(m0, -c)
-        for l in self.loads:
-            j = j + point_mass_inertia(l.mass_kg, l.position_frd - c)
+        for load in self.loads:
+            j = j + point_mass_inertia(load.mass_kg, load.position_frd - c)
         return MassProperties(total, c, j)
 
     @property
     def total_load_kg(self) -> float:
-        return sum(l.mass_kg for l in self.loads)
+        return sum(load.mass_kg for load in self.loads)
 
     def load_on(self, slot: int) -> Load | None:
-        for l in self.loads:
-            if slot in l.slots:
-                return l
+        for load in self.loads:
+            if slot in load.slots:
+                return load
         return None
 
     # --- hold model --------------------------------------------------------------------------
@@ -234,7 +234,7 @@ class Payloads:
         """Drop every load whose hold margin is not positive; ``specific_force_down`` per load."""
         dropped: list[DropEvent] = []
         keep: list[Load] = []
-        for load, s in zip(self.loads, specific_force_down):
+        for load, s in zip(self.loads, specific_force_down, strict=True):
             a, b = self._coefficients(load)
             margin = a - b * max(s, 0.0)
             if margin > 0.0:

@@ -7,9 +7,9 @@ not kick) + integral, in acceleration units scaled by the inertia:
 
 The P and D parts are implemented as an angle -> rate cascade, k_d (sat(k_p/k_d e + r') - y'),
 with the rate demand limited to ``rate_max_rad_s`` (as PX4 does); for small errors it is exactly
-the parallel form above. Anti-windup from saturation: the integral does not grow while the allocator reports the axis
-saturated in the direction the error would push it (conditional integration), and its torque is
-clamped to ``integral_limit_n_m``.
+the parallel form above. Anti-windup from saturation: the integral does not grow while the
+allocator reports the axis saturated in the direction the error would push it (conditional
+integration), and its torque is clamped to ``integral_limit_n_m``.
 
 Default tuning (see config/attitude_controller.yaml) puts the closed-loop poles of the
 rigid-body axis at the same bandwidth as the LADRC's controller (k_p = w^2 (1 + 2 a), k_d =

@@ -363,7 +363,8 @@ def parse(doc: Any, source: str = "<scenario>") -> Scenario:
     known = set(Criteria.__dataclass_fields__)
     bad = set(crit_raw) - known
     if bad:
-        raise ScenarioError(f"{source}: unknown criteria {', '.join(sorted(bad))}; expected {', '.join(sorted(known))}")
+        raise ScenarioError(f"{source}: unknown criteria {', '.join(sorted(bad))}; "
+                            f"expected {', '.join(sorted(known))}")
     ckw: dict[str, Any] = {}
     for key, value in crit_raw.items():
         if key == "loads_stay_attached":

@@ -416,7 +416,7 @@ class Simulator:
         if not pay.loads:
             return
         r = self.body.rotation()
-        forces = [self._specific_force_down(l.position_frd, r) for l in pay.loads]
+        forces = [self._specific_force_down(load.position_frd, r) for load in pay.loads]
         dropped = pay.check(self._k * self.dt_s, forces)
         if dropped:
             self.events.extend(dropped)
@@ -589,7 +589,7 @@ class CoreClosedLoop:
         if prev is not None and frame.capture_time_s > prev.capture_time_s:
             dt = frame.capture_time_s - prev.capture_time_s
             rate = tuple(float(x) for x in F.body_rate_from_quats(prev.q_ned_frd, q, dt))
-            vel = tuple((a - b) / dt for a, b in zip(frame.position_ned, prev.position_ned))
+            vel = tuple((a - b) / dt for a, b in zip(frame.position_ned, prev.position_ned, strict=True))
         roll, pitch, yaw = F.euler_zyx_from_quat(q)
         return StateSample(frame.capture_time_s, roll, pitch, yaw, rate, frame.position_ned, vel,
                            frame.tracking_valid, age_s=now_s - frame.capture_time_s)
@@ -657,7 +657,7 @@ class CoreClosedLoop:
         if not rows:
             z = np.zeros(0)
             return ClosedLoopLog(z, z, z, z, np.zeros((0, 3)), z, np.zeros((0, 3)), z)
-        cols = list(zip(*rows))
+        cols = list(zip(*rows, strict=True))
         return ClosedLoopLog(np.array(cols[0]), np.array(cols[1]), np.array(cols[2]),
                              np.array(cols[3]), np.array(cols[4]), np.array(cols[5]),
                              np.array(cols[6]), np.array(cols[7]))

@@ -43,8 +43,15 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .attachment import (SlotError, are_adjacent, check_slots, hold_capacity_kg,
-                         load_torque_frd, slot_azimuth_rad, unilateral_capacity_kg)
+from .attachment import (
+    SlotError,
+    are_adjacent,
+    check_slots,
+    hold_capacity_kg,
+    load_torque_frd,
+    slot_azimuth_rad,
+    unilateral_capacity_kg,
+)
 from .params import ParameterError, VehicleParams, spec
 
 MAX_SLOTS = 8          # the interfaces carry eight slots (MagnetCommand.duty is float32[8])
@@ -872,7 +879,8 @@ class SlotManager:
                                            "release after the bridge's retries")
                 self._event(Level.WARN, self.warnings[s.number])
                 changed = True
-        for s, r in zip(self.slots, duties_reported):
+        # BoardStatus carries 8 duties; a vehicle may have fewer slots
+        for s, r in zip(self.slots, duties_reported, strict=False):
             r = float(r)
             if not math.isfinite(r) or fault_mask >> (s.number - 1) & 1:
                 continue
@@ -1294,5 +1302,6 @@ def records_from_arrays(slot: Sequence[int], on: Sequence[bool], load: Sequence[
                         paired: Sequence[int]) -> list[SlotRecord]:
     """SlotRecords from per-slot columns (the node converts a SlotArray with this)."""
     return [SlotRecord(int(k), bool(o), int(ld), float(dm), float(em), int(p))
-            for k, o, ld, dm, em, p in zip(slot, on, load, declared, estimated, paired)]
+            for k, o, ld, dm, em, p in zip(slot, on, load, declared, estimated, paired,
+                                                   strict=False)]
 

@@ -24,10 +24,9 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
+from ductopus_interfaces.msg import ActuatorCommand, EsoState
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
-
-from ductopus_interfaces.msg import ActuatorCommand, EsoState
 
 from .. import names, node_util
 from ..core.allocation import AllocationResult, Allocator, AllocatorConfig

@@ -38,22 +38,29 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
+from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState, EsoState
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
-from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState, EsoState
-
 from .. import names, node_util
 from ..core import params as P
-from ..lean_executor import polled
-from ..core.mocap_pipeline import LatencyStats
 from ..core.controller import (
-    MODE_ARMED, MODE_EMERGENCY, MODE_FAILSAFE, MODE_NAMES, AttitudeController,
-    ControlOutput, ControllerConfig, SchedulingConfig, Setpoint, StateSample,
+    MODE_ARMED,
+    MODE_EMERGENCY,
+    MODE_FAILSAFE,
+    MODE_NAMES,
+    AttitudeController,
+    ControllerConfig,
+    ControlOutput,
+    SchedulingConfig,
+    Setpoint,
+    StateSample,
 )
+from ..core.mocap_pipeline import LatencyStats
+from ..lean_executor import polled
 
 OK, WARN, ERROR = 0, 1, 2
 _FLYING = (MODE_ARMED, MODE_FAILSAFE)

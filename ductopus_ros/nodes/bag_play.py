@@ -112,7 +112,8 @@ class BagPlayer(Node):
             self.get_logger().info(f"Publishing {topic}" + (f" as {out}" if out != topic else "")
                                    + f" ({info.type})")
         if wanted - set(self.publishers_by_topic):
-            self.get_logger().warning(f"topics not in the bag: {sorted(wanted - set(self.publishers_by_topic))}")
+            self.get_logger().warning(
+                f"topics not in the bag: {sorted(wanted - set(self.publishers_by_topic))}")
         self.bag_start_ns, self.bag_end_ns = self.reader.time_range_ns()
         self.play_from_ns = self.bag_start_ns + int(args.start_offset * 1e9)
         self._cv = threading.Condition()

@@ -33,8 +33,7 @@ from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
-                       ReliabilityPolicy)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
 from ductopus_ros.core import msg_definitions as md
@@ -123,7 +122,7 @@ def load_qos_overrides(path: str | None) -> dict[str, rb.QosProfile]:
     try:
         data = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
     except (OSError, yaml.YAMLError) as exc:
-        raise SystemExit(f"[ERROR] cannot read QoS overrides {path}: {exc}")
+        raise SystemExit(f"[ERROR] cannot read QoS overrides {path}: {exc}") from exc
     if not isinstance(data, dict):
         raise SystemExit(f"[ERROR] QoS overrides {path}: expected a mapping topic -> profile")
     out: dict[str, rb.QosProfile] = {}
@@ -134,7 +133,7 @@ def load_qos_overrides(path: str | None) -> dict[str, rb.QosProfile]:
             out[str(topic)] = rb.QosProfile.from_dict(
                 {"history": "keep_last", "depth": 10, **prof})
         except (ValueError, TypeError) as exc:
-            raise SystemExit(f"[ERROR] QoS overrides {path}: {topic}: {exc}")
+            raise SystemExit(f"[ERROR] QoS overrides {path}: {topic}: {exc}") from exc
     return out
 
 
@@ -201,7 +200,7 @@ def writer_options(a: argparse.Namespace) -> rb.WriterOptions:
         try:
             cfg = yaml.safe_load(Path(a.storage_config_file).read_text(encoding="utf-8")) or {}
         except (OSError, yaml.YAMLError) as exc:
-            raise SystemExit(f"[ERROR] cannot read storage config {a.storage_config_file}: {exc}")
+            raise SystemExit(f"[ERROR] cannot read storage config {a.storage_config_file}: {exc}") from exc
         chunk = int(cfg.get("chunkSize", chunk))
         comp = str(cfg.get("compression", "")).lower()
         if comp:

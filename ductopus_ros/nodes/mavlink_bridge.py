@@ -25,19 +25,24 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from ductopus_interfaces.msg import ActuatorCommand, BoardStatus, EsoState, MagnetCommand
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
 
-from ductopus_interfaces.msg import ActuatorCommand, BoardStatus, EsoState, MagnetCommand
-
 from .. import names, node_util
 from ..core import frames
-from ..lean_executor import polled
-from ..core.mavlink_link import (SLOT_FAULT, BridgeParams, MavlinkLink, SigningKeyError,
-                                 load_signing_key, stamp_to_usec)
+from ..core.mavlink_link import (
+    SLOT_FAULT,
+    BridgeParams,
+    MavlinkLink,
+    SigningKeyError,
+    load_signing_key,
+    stamp_to_usec,
+)
 from ..core.params import ParameterError
+from ..lean_executor import polled
 
 OK, WARN, ERROR = 0, 1, 2
 _FLYING = (EsoState.MODE_ARMED, EsoState.MODE_FAILSAFE)

@@ -17,23 +17,27 @@ import threading
 import time
 
 import numpy as np
-
 from diagnostic_msgs.msg import DiagnosticArray
+from ductopus_interfaces.msg import AttitudeState
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 
-from ductopus_interfaces.msg import AttitudeState
-
 from .. import names
 from ..core import frames as F
 from ..core import params as P
-from ..core.mocap_pipeline import (ClockMapper, LatencyStats, MocapIngestParams, MocapPipeline,
-                                   PoseSample, VehicleState, motive_to_ned)
+from ..core.mocap_pipeline import (
+    ClockMapper,
+    LatencyStats,
+    MocapIngestParams,
+    MocapPipeline,
+    PoseSample,
+    VehicleState,
+    motive_to_ned,
+)
 from ..core.natnet_client import NatNetClient, NatNetClientConfig, ReceivedFrame
-from ..node_util import declare_dataclass, diagnostic_status, publish_diagnostics, read_dataclass
-from ..node_util import run
+from ..node_util import declare_dataclass, diagnostic_status, publish_diagnostics, read_dataclass, run
 
 MAX_MOTIVE_LATENCY_S = 1.0     # exposure -> transmit beyond this: the stamps are not trusted
 _OK, _WARN, _STALE = 0, 1, 3      # diagnostic_msgs/DiagnosticStatus levels

@@ -39,16 +39,21 @@ from typing import Any
 
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray
+from ductopus_interfaces.msg import (
+    ActuatorCommand,
+    AttitudeState,
+    BoardStatus,
+    MagnetCommand,
+    SlotArray,
+    SlotState,
+)
+from ductopus_interfaces.srv import AttachLoad
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
-
-from ductopus_interfaces.msg import (ActuatorCommand, AttitudeState, BoardStatus, MagnetCommand,
-                                     SlotArray, SlotState)
-from ductopus_interfaces.srv import AttachLoad
 
 from .. import names
 from ..core import attachment as A
@@ -57,8 +62,14 @@ from ..core import params as P
 from ..core.mocap_emulator import MocapFrame
 from ..core.payloads import MAGNETISED_DUTY
 from ..core.simulator import ActuatorDemand, SimConfig, SimNodeParams, Simulator
-from ..node_util import declare_dataclass, declare_vehicle, diagnostic_status, publish_diagnostics
-from ..node_util import read_dataclass, run_nodes
+from ..node_util import (
+    declare_dataclass,
+    declare_vehicle,
+    diagnostic_status,
+    publish_diagnostics,
+    read_dataclass,
+    run_nodes,
+)
 
 _OK, _WARN = 0, 1
 #: Node parameters applied at once; every other node parameter needs a restart.
@@ -220,8 +231,8 @@ class SimNode(Node):
                 f"{exc.strerror} (is Motive or another sim running? use port 0 for a free one)"
             ) from exc
         self.get_logger().info(
-            f"NatNet {n.version[0]}.{n.version[1]} server (Motive emulation) on {n.bind_address} command port "
-            f"{server.command_port} data port {server.data_port}"
+            f"NatNet {n.version[0]}.{n.version[1]} server (Motive emulation) on {n.bind_address} "
+            f"command port {server.command_port} data port {server.data_port}"
             f"{' multicast ' + n.multicast_address if n.multicast_address else ' unicast'}")
         return server
 
@@ -624,7 +635,7 @@ class SimNode(Node):
             msg.slots.append(s)
         for load in sim.loads:
             t = A.load_torque_frd(load.mass_kg, load.slots, v.slots, v.body.gravity_m_s2)
-            torque = [a + float(b) for a, b in zip(torque, t)]
+            torque = [a + float(b) for a, b in zip(torque, t, strict=True)]
         msg.total_load = float(sim.payloads.total_load_kg)
         msg.load_torque.x, msg.load_torque.y, msg.load_torque.z = torque
         msg.vane_authority_used = max(abs(torque[0]), abs(torque[1])) / v.vane.max_torque_n_m
@@ -661,7 +672,8 @@ class SimNode(Node):
             "thread_wake_late_over_10ms": self.wake_late_over_10ms,
             "thread_work_max_ms": f"{self.work_max_s * 1e3:.2f}",
             "thread_work_over_10ms": self.work_over_10ms,
-            "thread_sections_max_ms": " ".join(f"{k}={v * 1e3:.1f}" for k, v in self._sect_max.items()), "mocap_frames": m.frames_captured,
+            "thread_sections_max_ms": " ".join(f"{k}={v * 1e3:.1f}" for k, v in self._sect_max.items()),
+            "mocap_frames": m.frames_captured,
             "mocap_dropped": m.frames_dropped, "mocap_untracked": m.frames_untracked,
             "poses_published": self.poses_published, "natnet_frames": self.natnet_frames,
             "battery_v": f"{sim.battery_voltage_v:.2f}", "last_event": self._last_event,

@@ -19,12 +19,11 @@ import time
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
+from ductopus_interfaces.msg import BoardStatus, EsoState, MagnetCommand, SlotArray, SlotState
+from ductopus_interfaces.srv import SetSlot
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_srvs.srv import Trigger
-
-from ductopus_interfaces.msg import BoardStatus, EsoState, MagnetCommand, SlotArray, SlotState
-from ductopus_interfaces.srv import SetSlot
 
 from .. import names, node_util
 from ..core import slots as S
@@ -197,7 +196,7 @@ class SlotManagerNode(Node):
         if not all(math.isfinite(v) for v in tau[:2]):
             # Fall back on z3 / b0: with y'' = b0 u + f, an external torque tau gives f = b0 tau
             # at steady state, which is what attitude_controller publishes as disturbance_torque.
-            tau = [(float(z) / float(b)) if b else math.nan for z, b in zip(msg.z3, msg.b0)]
+            tau = [(float(z) / float(b)) if b else math.nan for z, b in zip(msg.z3, msg.b0, strict=True)]
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         sample = S.EsoSample(
             t_s=stamp if stamp > 0.0 else self._now(),

@@ -10,12 +10,11 @@ from __future__ import annotations
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
 from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
-
-from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState
 
 from .. import names, node_util
 from ..core.teleop import Action, PilotState, Teleop, TeleopOutput, TeleopParams, VehicleFeedback

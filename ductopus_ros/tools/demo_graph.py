@@ -382,7 +382,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     opts = ap.parse_args(argv)
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
-    say = lambda s: print(f"[demo] {s}", flush=True)  # noqa: E731
+
+    def say(s: str) -> None:
+        print(f"[demo] {s}", flush=True)
+
     load = os.getloadavg()[0] / (os.cpu_count() or 1)
     graph = Graph(GraphOptions(out_dir=out, namespace=opts.namespace,
                                chain_rt_priority=20 if opts.realtime else 0))

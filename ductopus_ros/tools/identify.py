@@ -218,7 +218,7 @@ def write_plots(result: IdentifyResult, out_dir: Path) -> list[Path]:
     t2 = result.test2
     if t2 is not None:
         fig, axs = plt.subplots(3, 2, figsize=(12, 10))
-        for row, (fit, label, unit, names) in enumerate((
+        for row, (fit, label, unit, coef_names) in enumerate((
                 (t2.thrust, "thrust", "N", ("C_Tz1", "C_Tz2")),
                 (t2.torque, "yaw torque", "N m", ("C_Mz1", "C_Mz2")))):
             ok = fit.inlier
@@ -232,7 +232,7 @@ def write_plots(result: IdentifyResult, out_dir: Path) -> list[Path]:
                     ax.plot(x[~ok], partial[~ok], "rx", ms=4, label="outliers (not fitted)")
                 xs = np.linspace(0.0, x.max(), 50)
                 ax.plot(xs, fit.coef[k] * xs, "k-",
-                        label=f"{names[k]} = {fit.coef[k]:.5g} +- {fit.ci[k]:.2g}")
+                        label=f"{coef_names[k]} = {fit.coef[k]:.5g} +- {fit.ci[k]:.2g}")
                 ax.set_xlabel(f"W{k + 1}^2 [(rad/s)^2]")
                 ax.set_ylabel(f"{label} - other rotor - bias [{unit}]")
                 ax.set_title(f"Test 2: {label} vs rotor {k + 1} speed squared")
@@ -271,8 +271,8 @@ def report_dict(result: IdentifyResult, sources: Sequence[str]) -> dict:
         fits["test2_thrust"], fits["test2_torque"] = result.test2.thrust, result.test2.torque
     d["fits"] = {k: {"n": f.n, "outliers": f.n_outliers, "residual_rms": f.residual_rms,
                      "residual_max": f.residual_max, "r2": f.r2,
-                     "coefficients": dict(zip(f.names, f.coef.tolist())),
-                     "ci": dict(zip(f.names, f.ci.tolist()))} for k, f in fits.items()}
+                     "coefficients": dict(zip(f.names, f.coef.tolist(), strict=True)),
+                     "ci": dict(zip(f.names, f.ci.tolist(), strict=True))} for k, f in fits.items()}
     return d
 
 

@@ -35,9 +35,8 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from ductopus_ros.core import rosbag2 as rb
-
 from ductopus_ros import names
+from ductopus_ros.core import rosbag2 as rb
 
 STATE, SETPOINT, ESO = names.STATE, names.SETPOINT, names.ESO
 ACTUATORS, SLOT_STATE, SIM_LOADS = names.ACTUATORS, names.SLOT_STATE, names.SIM_LOADS
@@ -186,7 +185,7 @@ def attach_events(loads: Series, min_change_kg: float = 1e-3) -> list[Event]:
     total = loads.arr("total")
     t = loads.time
     prev = None
-    for ti, m in zip(t, total):
+    for ti, m in zip(t, total, strict=True):
         if not math.isfinite(m):
             continue
         if prev is not None and abs(m - prev) > min_change_kg:
@@ -296,7 +295,7 @@ def plot(data: FlightData, stages: Sequence[Stage], events: Sequence[Event],
     t = data.state.time
     des = desired_at(data, t)
     fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
-    for i, (ax, a) in enumerate(zip(axes, AXES)):
+    for i, (ax, a) in enumerate(zip(axes, AXES, strict=True)):
         ax.plot(t, np.degrees(des[a]), color="tab:blue", lw=1.2, label="desired")
         actual = data.state.arr(a)
         if a == "yaw":  # draw yaw next to its reference, not 360 deg away across the +-180 cut

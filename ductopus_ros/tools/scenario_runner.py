@@ -87,12 +87,16 @@ class Runner:
 
     def __init__(self, node: Any, scenario: S.Scenario, vehicle: Any, measure: str,
                  out: Callable[[str], None]) -> None:
+        from ductopus_interfaces.msg import (
+            ActuatorCommand,
+            AttitudeSetpoint,
+            AttitudeState,
+            EsoState,
+            SlotArray,
+        )
+        from ductopus_interfaces.srv import AttachLoad, SetSlot
         from std_msgs.msg import String
         from std_srvs.srv import SetBool, Trigger
-
-        from ductopus_interfaces.msg import (ActuatorCommand, AttitudeSetpoint, AttitudeState,
-                                             EsoState, SlotArray)
-        from ductopus_interfaces.srv import AttachLoad, SetSlot
 
         from .. import names as N
 
@@ -739,7 +743,10 @@ def main(argv: list[str] | None = None) -> int:
 
     rclpy.init(args=args_all)
     node = rclpy.create_node("scenario_runner")
-    out = lambda s: print(s, flush=True)  # noqa: E731
+
+    def out(s: str) -> None:
+        print(s, flush=True)
+
     runner = Runner(node, sc, vehicle, opts.measure, out)
     executor = LeanExecutor()
     executor.add_node(node)
