@@ -1,4 +1,21 @@
-"""Test-wide set-up: DDS on localhost with a domain of this run, and the ROS peer fixture."""
+"""Test-wide set-up: DDS on localhost with a domain of this run, the ROS peer fixture, and the
+two groups of tests, as pytest markers applied here to every collected test:
+
+* ``process``: the test starts ROS node processes (seconds to minutes each, timing-sensitive on a
+  loaded machine). A test is ``process`` when
+    1. it is marked so itself (``@pytest.mark.process`` / ``pytestmark``), e.g. test_netns.py,
+       whose nodes run in network namespaces under its own ``two_hosts`` fixture; or
+    2. its module is named ``test_*_process.py``; or
+    3. it uses the ``peer`` or ``procs`` fixture below (directly or through another fixture):
+       the ROS peer talks to node processes, ``procs`` stops the ones the test started.
+* ``unit``: every other test (ROS-free cores, codecs, message types in this process, the CLI
+  tools, lint), the whole group in about a minute. A ``unit`` test that calls
+  ``NodeProcess.start`` fails: it belongs in ``process``.
+
+    scripts/test -m unit       # the fast group
+    scripts/test -m process    # the node-process tests
+    scripts/test               # everything
+"""
 from __future__ import annotations
 
 import os
@@ -30,3 +47,36 @@ def procs():
     for n in started:
         if n.running():
             n.stop()
+
+
+PROCESS_FIXTURES = ("peer", "procs")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "process: starts ROS node processes (see test/conftest.py)")
+    config.addinivalue_line("markers", "unit: starts no node process, fast (see test/conftest.py)")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark each test ``process`` or ``unit`` by the rule in this module's docstring."""
+    for item in items:
+        if item.get_closest_marker("process") or item.get_closest_marker("unit"):
+            continue
+        module = item.path.name
+        uses = getattr(item, "fixturenames", ())
+        if (module.startswith("test_") and module.endswith("_process.py")) \
+                or any(f in uses for f in PROCESS_FIXTURES):
+            item.add_marker(pytest.mark.process)
+        else:
+            item.add_marker(pytest.mark.unit)
+
+
+@pytest.fixture(autouse=True)
+def _unit_tests_start_no_nodes(request, monkeypatch):
+    """Hold ``unit`` tests to their word: starting a node process there is an error."""
+    if request.node.get_closest_marker("unit") and not request.node.get_closest_marker("process"):
+        def refuse(self, *args, **kwargs):
+            raise RuntimeError(f"a unit test started the node process {self.exe!r}: it is a process "
+                               "test (use the procs fixture, or mark it process; test/conftest.py)")
+        monkeypatch.setattr(NodeProcess, "start", refuse)
+    yield

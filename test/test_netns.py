@@ -26,6 +26,8 @@ from ductopus_ros import names
 from harness import CONFIG, NodeProcess
 
 HERE = Path(__file__).resolve().parent
+# its nodes run in the namespaces of its own fixture, not through peer/procs (test/conftest.py)
+pytestmark = pytest.mark.process
 
 
 def ip(*args: str) -> None:
