@@ -24,7 +24,7 @@
     topic:
       input_topic: ""            # PoseStamped (ENU world, FLU body, REP 103); "" = mocap/pose
     health:
-      stale_frames: 3            # frames without a fresh valid pose -> stale (DESIGN: 25 ms at 120 Hz)
+      stale_frames: 3            # frames without a fresh valid pose -> stale (25 ms at 120 Hz)
       nominal_rate_hz: 120.0     # Hz, frame rate assumed until learned from the capture stamps
       jump_position_m: 0.10      # m, allowed position step beyond max_speed_m_s * dt
       max_speed_m_s: 10.0        # m/s

@@ -4,7 +4,7 @@ Names are relative so that one namespace per vehicle works
 (``--ros-args -r __ns:=/ductopus1``); only ``/diagnostics``, ``/clock`` and ``/tf`` are absolute,
 as ROS conventions require. Nodes and tests import from here: no topic string appears twice.
 
-QoS (DESIGN.md section 3): streams best effort, keep last 1 (latest wins); services and events
+QoS (docs/interfaces.md): streams best effort, keep last 1 (latest wins); services and events
 reliable; latched state reliable + transient local, depth 1.
 """
 from __future__ import annotations

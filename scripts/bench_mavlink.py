@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark the MAVLink bridge: command latency and sustained frame rate (issue 7).
+"""Benchmark the MAVLink bridge: command latency and sustained frame rate.
 
 Runs the installed ``mavlink_bridge`` as its own process against the board stand-in in this
 process over UDP loopback, publishes ``actuators/command`` (ActuatorCommand, stamped with the
@@ -203,7 +203,7 @@ def main() -> int:
         results["sustained_frames_per_s"] = best
         print(f"  sustained: {best:.0f} actuator frames/s reach the board")
         ok = results["200Hz"]["p99_ms"] <= 2.0 and results["500Hz"]["p99_ms"] <= 2.0
-        print(f"  issue 9 budget p99 <= 2 ms for the bridge hop: {'met' if ok else 'NOT met'} "
+        print(f"  budget p99 <= 2 ms for the bridge hop: {'met' if ok else 'NOT met'} "
               f"(200 Hz {results['200Hz']['p99_ms']:.3f} ms, 500 Hz {results['500Hz']['p99_ms']:.3f} ms)")
         if args.json:
             args.json.write_text(json.dumps(results, indent=2))

@@ -7,7 +7,7 @@ Prints, for the core simulator at its default 1 kHz RK4:
     every frame + 200 Hz ticks), with the share of wall time spent in each part,
 and for the ROS graph: sim (lockstep, truth on `state`, /clock) + attitude_controller +
 actuator_allocator on simulated time, armed and hovering, measured from /clock over wall time.
-Targets (issue 4): core closed loop >= 200x, ROS lockstep >= 1x.
+Targets: core closed loop >= 200x, ROS lockstep >= 1x.
 
 Usage: source env.sh; ROS_DOMAIN_ID=<id> python scripts/bench_sim.py [--seconds 20] [--ros-seconds 10]
 """

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark of the slot manager's attached-load estimation (issue 6), ROS-free.
+"""Benchmark of the slot manager's attached-load estimation, ROS-free.
 
 Flies the core closed loop (core.simulator.Simulator + core.controller.AttitudeController +
 core.allocation.Allocator, hovering at 1 m) and feeds every controller step's ESO output to

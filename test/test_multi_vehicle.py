@@ -1,4 +1,4 @@
-"""Two vehicles in one sim, each graph in its own namespace, with no cross-talk (issue 9, item 4).
+"""Two vehicles in one sim, each graph in its own namespace, with no cross-talk.
 
 One `sim` process hosts both airframes (``--vehicles ductopus1 ductopus2``: one simulator node per
 namespace under one executor); each namespace runs its own mocap_ingest (ROS pose input),

@@ -1,4 +1,4 @@
-"""Ground/vehicle split across two network namespaces joined by a veth link (issue 9, item 4).
+"""Ground/vehicle split across two network namespaces joined by a veth link.
 
 vehicle namespace: sim (the airframe, its flight board over MAVLink on the vehicle's loopback, and
                    Motive streaming NatNet onto the link), mavlink_bridge, attitude_controller,

@@ -1,4 +1,4 @@
-"""Process tests of the installed `slot_manager` over DDS (issue 6).
+"""Process tests of the installed `slot_manager` over DDS.
 
 Part 1 runs the slot manager alone; the test plays the flight board (a stand-in that reports the
 duties it was commanded, as the real board does through the MAVLink bridge) and the controller's

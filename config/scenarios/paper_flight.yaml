@@ -19,7 +19,7 @@ scenario:
   thrust_mode: altitude          # the controller's altitude hold rejects the added mass
   hover_altitude_m: 1.0
   setpoint_rate_hz: 50
-  criteria:                      # issue 9 "done when"
+  criteria:                      # pass criteria, checked on every attach
     attach_peak_deviation_deg: 3.0
     attach_recovery_s: 1.0
     recovery_threshold_deg: 0.5

@@ -1,4 +1,4 @@
-"""Three-axis attitude controller with its safety state machine - no ROS (paper Sec. V, DESIGN.md 4).
+"""Three-axis attitude controller with its safety state machine - no ROS (paper Sec. V).
 
 :class:`AttitudeController` is what the ``attitude_controller`` node wraps and what the core
 simulator and the benchmarks run in a ROS-free closed loop. Call :meth:`AttitudeController.step`
@@ -146,7 +146,7 @@ class ReferenceConfig:
 
 @dataclass(frozen=True)
 class FailsafeConfig:
-    """Stale-state failsafe (``failsafe.*``; DESIGN.md 4)."""
+    """Stale-state failsafe (``failsafe.*``; docs/safety.md)."""
 
     mocap_period_s: float = spec(1.0 / 120.0, "s", "nominal period of the state stream",
                                  lo=0.0005, hi=1.0)

@@ -28,7 +28,7 @@ Magnets (paper Sec. II: relays driven by PWM signals) go out as COMMAND_LONG, pe
   param2 = 1 when ``duty >= relay_on_threshold`` else 0. A relay has no hold duty; the board
   still reports the relay on its servo channel (pwm_full_us on, pwm_off_us off).
 
-RC_CHANNELS (id 65) -> sensor_msgs/Joy (issue 10), default channel map (AETR, mode 2 transmitter):
+RC_CHANNELS (id 65) -> sensor_msgs/Joy, default channel map (AETR, mode 2 transmitter):
 
 ========  =========  ============================================================================
 Joy       channel    value
@@ -206,7 +206,7 @@ class MagnetMap:
 
 @dataclass(frozen=True)
 class RcMap:
-    """RC_CHANNELS -> sensor_msgs/Joy axes and buttons (issue 10)."""
+    """RC_CHANNELS -> sensor_msgs/Joy axes and buttons."""
 
     axis_channels: tuple[int, ...] = spec(
         (1, 2, 3, 4), "", "RC channel (1-based) of Joy axes[0..]: roll, pitch, throttle, yaw",

@@ -1,4 +1,5 @@
-"""Mocap samples -> vehicle attitude state (NED/FRD), with the health checks of issue 5.
+"""Mocap samples -> vehicle attitude state (NED/FRD), with health checks (gaps, repeats,
+out-of-order samples, pose jumps, implausible stamps, staleness).
 
 ROS-free: ``nodes/mocap_ingest.py`` feeds it samples from NatNet or from a PoseStamped topic and
 publishes what comes out. The paper's controller runs on OptiTrack attitude (Sec. V); this is the
@@ -94,7 +95,7 @@ class TopicParams:
 @dataclass(frozen=True)
 class HealthParams:
     stale_frames: int = spec(3, "frames", "frames without a fresh valid sample before the state "
-                             "is stale (DESIGN: 3 frames = 25 ms at 120 Hz)", lo=1, hi=1000)
+                             "is stale (3 frames = 25 ms at 120 Hz)", lo=1, hi=1000)
     nominal_rate_hz: float = spec(120.0, "Hz", "mocap rate assumed until learned from the capture "
                                   "stamps", lo=1.0, hi=2000.0)
     jump_position_m: float = spec(0.10, "m", "position change allowed between samples beyond the "

@@ -53,7 +53,7 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True)
 class Criteria:
-    """Pass criteria of issue 9 (defaults) checked on every attach."""
+    """Pass criteria checked on every attach (defaults: peak 3 deg, recovery 1 s, loads held)."""
 
     attach_peak_deviation_deg: float = 3.0
     attach_recovery_s: float = 1.0

@@ -1,4 +1,4 @@
-"""mavlink_bridge: the ROS side of the MAVLink 2 link to the flight board (issue 7, paper Sec. II).
+"""mavlink_bridge: the ROS side of the MAVLink 2 link to the flight board (paper Sec. II).
 
 Thin wiring around :class:`ductopus_ros.core.mavlink_link.MavlinkLink`:
 
