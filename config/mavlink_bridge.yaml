@@ -1,7 +1,7 @@
 # mavlink_bridge node: MAVLink 2 link to the flight board. ROS 2 parameter file; `/**`
 # so any namespace works. Units in brackets. Defaults equal ductopus_ros.core.mavlink_link.BridgeParams
 # (test/test_mavlink_core.py keeps them equal). The maps (maps.*) must match the board firmware
-# (README: "what the real firmware must implement") and the sim's board stand-in.
+# (docs/real-vehicle.md, the flight-board firmware contract) and the sim's board stand-in.
 /**:
   ros__parameters:
     link:

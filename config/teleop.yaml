@@ -4,7 +4,7 @@
 # Defaults suit a mode-2 gamepad through the ROS `joy` game_controller_node
 # (axes LEFTX=0 LEFTY=1 RIGHTX=2 RIGHTY=3, left/up positive; buttons A=0 B=1 X=2 Y=3 BACK=4).
 # For the board's RC receiver run with `-r joy:=rc/joy` and set the indices to the bridge's
-# channel map (see the mavlink_bridge README section), usually arm_mode: switch.
+# channel map (docs/nodes.md, teleop and mavlink_bridge), usually arm_mode: switch.
 /**:
   ros__parameters:
     rate_hz: 50.0                  # [Hz] setpoint publish rate

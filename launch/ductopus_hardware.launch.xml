@@ -11,7 +11,7 @@
   Before the first flight: identified vehicle parameters in config/ductopus.yaml (`identify`), the
   rigid body named as `rigid_body_name` in Motive (its up axis in config/mocap_ingest.yaml,
   `up_axis`), and a board firmware that implements what the
-  README's "flying the real vehicle" section lists (actuator targets, magnet commands with ACK,
+  docs/real-vehicle.md lists (actuator targets, magnet commands with ACK,
   SERVO_OUTPUT_RAW, the actuator watchdog, magnets kept on link loss).
 -->
 <launch>

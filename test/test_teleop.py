@@ -262,7 +262,7 @@ def test_bad_parameters_are_refused_with_a_reason(change, text):
 
 def test_rc_receiver_channel_map_of_the_bridge_flies_the_same_node():
     """mavlink_bridge's default rc/joy map (axes roll, pitch, throttle, yaw right/up positive;
-    buttons arm, kill) with the parameters the README gives."""
+    buttons arm, kill) with the parameters docs/nodes.md gives."""
     t = make(axis_roll=0, axis_pitch=1, axis_throttle=2, axis_yaw=3, invert_roll=False,
              invert_yaw=False, invert_pitch=True, arm_mode="switch", arm_button=0,
              disarm_button=-1, kill_button=1, altitude_hold_button=-1, deadband=0.0,

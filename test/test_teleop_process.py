@@ -266,7 +266,7 @@ RC_TELEOP = {"axis_roll": 0, "axis_pitch": 1, "axis_throttle": 2, "axis_yaw": 3,
 
 def test_rc_transmitter_through_mavlink_bridge_drives_teleop_and_its_loss_levels(peer, procs):
     """RC_CHANNELS from the board -> installed mavlink_bridge -> rc/joy -> installed teleop
-    (remapped joy:=rc/joy, the README's RC parameters) -> setpoint and arm calls; switching the
+    (remapped joy:=rc/joy, RC parameters as in docs/nodes.md) -> setpoint and arm calls; switching the
     transmitter off is a lost pilot."""
     calls: list[tuple[str, object]] = []
 

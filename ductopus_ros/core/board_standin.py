@@ -3,8 +3,8 @@
 The ``sim`` node (board.mode = 'mavlink') owns one :class:`BoardStandin`, calls :meth:`poll` every
 physics step to get what the board would drive (rotor speeds, vane angles, magnet duties, armed)
 and :meth:`send_telemetry` to report back. Tests and ``scripts/bench_mavlink.py`` drive it
-directly, without the sim. What it does is what the real firmware must do (README section
-"what the real firmware must implement"):
+directly, without the sim. What it does is what the real firmware must do (docs/real-vehicle.md,
+"what the flight-board firmware must implement"):
 
 * HEARTBEAT at 1 Hz (MAV_TYPE_COAXIAL, armed flag in base_mode); SYS_STATUS (battery), ATTITUDE,
   SERVO_OUTPUT_RAW (rotors on 1-2, vanes on 3-6, magnets on their channels) at fixed rates.

@@ -2,8 +2,8 @@
 
 Everything the bridge (``core/mavlink_link.py``) and the board stand-in (``core/board_standin.py``)
 must agree on lives here, once, as frozen dataclasses of ROS parameters (``maps.*`` in
-``config/mavlink_bridge.yaml``). The real STM32 firmware must implement the same maps (README,
-"what the real firmware must implement").
+``config/mavlink_bridge.yaml``). The real STM32 firmware must implement the same maps
+(docs/real-vehicle.md, "what the flight-board firmware must implement").
 
 SET_ACTUATOR_CONTROL_TARGET (common dialect, id 139): ``controls[8]`` normalised, 0 = neutral.
 
