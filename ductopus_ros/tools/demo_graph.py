@@ -130,6 +130,11 @@ class Proc:
         return self.exit_code in (0, -signal.SIGINT, 130) and "Traceback" not in self.log()
 
 
+#: the flight chain and the sim: the processes whose wake-ups the stale-state failsafe times
+CHAIN = frozenset({"sim", "mocap_ingest", "attitude_controller", "actuator_allocator",
+                   "mavlink_bridge"})
+
+
 @dataclass
 class GraphOptions:
     out_dir: Path
@@ -141,17 +146,40 @@ class GraphOptions:
     extra_params: dict[str, dict[str, Any]] = field(default_factory=dict)  # exe -> {key: value}
     nodes: Sequence[str] = ("sim", "mocap_ingest", "attitude_controller", "actuator_allocator",
                             "slot_manager", "mavlink_bridge")
-    #: Every process runs at normal scheduling by default: the graph is lean enough that the
-    #: design's limits (3-frame stale failsafe, 200 ms watchdogs) hold without priorities.
-    #: A vehicle computer may still give the flight chain (mocap -> controller -> allocator ->
-    #: bridge) real-time priority: ``chain_rt_priority`` > 0 runs those processes (and the sim,
-    #: which stands in for hardware, 10 above) at SCHED_RR when permitted (root / CAP_SYS_NICE).
-    #: It is never needed by the demo or the tests (``scripts/demo --realtime`` turns it on).
+    #: Every process runs at normal scheduling (SCHED_OTHER) by default, with CFS weights that
+    #: favour the flight chain: the chain (mocap -> controller -> allocator -> bridge) and the sim
+    #: (vehicle, Motive and board: separate hardware in reality) at nice ``chain_nice``, the rest
+    #: (slot manager, recorder, scenario runner) at nice ``other_nice``. Nice shares the CPU by
+    #: weight, it starves nothing: with two CPU-bound processes beside the graph at nice 0 the
+    #: chain's wake-ups still come in time for the 3-frame (25 ms) stale limit, which at equal
+    #: weights they did not (see docs/real-vehicle.md, "Scheduling"). A negative nice needs
+    #: root, CAP_SYS_NICE or an RLIMIT_NICE; without them the chain stays at 0 and
+    #: ``Graph.scheduling()`` (in run.json) says so.
+    #: ``chain_rt_priority`` > 0 runs the chain (and the sim, 10 above) at SCHED_RR instead, when
+    #: permitted: an option for a vehicle computer, never needed by the demo or the tests
+    #: (``scripts/demo --realtime``).
     chain_rt_priority: int = 0
-    #: nice value of the flight chain (negative: more CPU share; needs privileges); 0: normal
-    chain_nice: int = 0
+    #: nice value of the flight chain and the sim (negative: a larger CPU weight; needs privileges)
+    chain_nice: int = -5
     #: nice value of the other processes (slot manager, recorder, scenario runner)
-    other_nice: int = 0
+    other_nice: int = 5
+
+
+def process_scheduling(pid: int) -> dict[str, Any]:
+    """Scheduling policy, nice and (with CFS autogroups) the group's nice of a process."""
+    info: dict[str, Any] = {}
+    try:
+        policy = os.sched_getscheduler(pid)
+        info["policy"] = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_RR: "SCHED_RR",
+                          os.SCHED_FIFO: "SCHED_FIFO"}.get(policy, str(policy))
+        if policy in (os.SCHED_RR, os.SCHED_FIFO):
+            info["rt_priority"] = os.sched_getparam(pid).sched_priority
+        info["nice"] = os.getpriority(os.PRIO_PROCESS, pid)
+        group = Path(f"/proc/{pid}/autogroup").read_text().split()
+        info["autogroup_nice"] = int(group[-1])
+    except (OSError, ValueError, IndexError):
+        pass   # gone, or no autogroups: report what was read
+    return info
 
 
 class Graph:
@@ -291,8 +319,7 @@ class Graph:
 
     # --- life cycle --------------------------------------------------------------------------
     def start(self, settle_s: float = 1.0) -> None:
-        chain = {"sim", "mocap_ingest", "attitude_controller", "actuator_allocator",
-                 "mavlink_bridge"}
+        chain = CHAIN
         for exe in self.opts.nodes:
             nice = self.opts.chain_nice if exe in chain else self.opts.other_nice
             # slot manager: below the flight chain, above everything else on the machine
@@ -310,6 +337,14 @@ class Graph:
         while time.monotonic() < deadline:
             self.check_alive()
             time.sleep(0.05)
+
+    def scheduling(self) -> dict[str, dict[str, Any]]:
+        """What each running process got: policy and nice, read back from /proc."""
+        out: dict[str, dict[str, Any]] = {}
+        for p in self.procs:
+            if p.running():
+                out[p.name] = process_scheduling(p.pid)
+        return out
 
     def check_alive(self) -> None:
         for p in self.procs:
@@ -379,6 +414,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--realtime", action="store_true",
                     help="run the flight chain and the sim at SCHED_RR (needs root or "
                          "CAP_SYS_NICE); off by default: normal scheduling")
+    ap.add_argument("--chain-nice", type=int, default=GraphOptions.chain_nice,
+                    help="nice of the flight chain and the sim (default %(default)s; negative "
+                         "needs root, CAP_SYS_NICE or RLIMIT_NICE)")
+    ap.add_argument("--other-nice", type=int, default=GraphOptions.other_nice,
+                    help="nice of the slot manager, recorder and runner (default %(default)s)")
     opts = ap.parse_args(argv)
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -388,12 +428,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     load = os.getloadavg()[0] / (os.cpu_count() or 1)
     graph = Graph(GraphOptions(out_dir=out, namespace=opts.namespace,
-                               chain_rt_priority=20 if opts.realtime else 0))
+                               chain_rt_priority=20 if opts.realtime else 0,
+                               chain_nice=opts.chain_nice, other_nice=opts.other_nice))
     limits = graph.safety_limits()
-    scheduling = "SCHED_RR (flight chain and sim)" if opts.realtime else "normal (no priorities)"
-    (out / "run.json").write_text(json.dumps(
-        {"load_per_core_at_start": load, "scheduling": scheduling, "safety_limits": limits,
-         "overrides": graph.opts.extra_params}, indent=2))
+    scheduling = ("SCHED_RR (flight chain and sim)" if opts.realtime else
+                  f"normal (SCHED_OTHER; flight chain and sim nice {opts.chain_nice}, "
+                  f"the rest nice {opts.other_nice})")
+    run = {"load_per_core_at_start": load, "scheduling": scheduling, "safety_limits": limits,
+           "overrides": graph.opts.extra_params}
+    (out / "run.json").write_text(json.dumps(run, indent=2))
     say(f"scheduling: {scheduling}; safety limits as configured: " +
         ", ".join(f"{k} {v}" for k, v in limits.items()))
     say(f"output folder {out}")
@@ -410,6 +453,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             graph.stop()
             return 3
         say("started: " + ", ".join(f"{p.name} (pid {p.pid})" for p in graph.procs))
+        run["processes"] = graph.scheduling()
+        (out / "run.json").write_text(json.dumps(run, indent=2))
+        denied = [n for n, i in run["processes"].items() if n in CHAIN and not opts.realtime
+                  and i.get("nice") != opts.chain_nice]
+        if denied:
+            say(f"nice {opts.chain_nice} not permitted (needs root, CAP_SYS_NICE or RLIMIT_NICE): "
+                f"{', '.join(denied)} at nice 0; the flight chain competes with every other "
+                "process on equal terms")
         code = graph.run_scenario(opts.scenario)
         say(f"scenario_runner exited with {code}; stopping the graph with SIGINT")
         unclean = graph.stop()
