@@ -2,7 +2,7 @@
 # Start with the vehicle file too (the allocator uses rotor.*, vane.* from it):
 #   ros2 run ductopus_ros actuator_allocator --ros-args --params-file config/ductopus.yaml \
 #       --params-file config/actuator_allocator.yaml
-# Values equal the defaults of ductopus_ros.core.allocation.AllocatorConfig (a test keeps them equal).
+# Values equal the defaults of ductopus_ros.core.allocation.actuator_allocator.AllocatorConfig (a test keeps them equal).
 /**:
   ros__parameters:
     compensate_airspeed: true    # divide vane demand by (mean W^2 / W_ref^2) so vane torque is thrust-independent

@@ -2,7 +2,7 @@
 # Start with the vehicle file too:
 #   ros2 run ductopus_ros attitude_controller --ros-args --params-file config/ductopus.yaml \
 #       --params-file config/attitude_controller.yaml
-# Values equal the defaults of ductopus_ros.core.controller (ControllerConfig, SchedulingConfig);
+# Values equal the defaults of ductopus_ros.core.control.attitude_controller (ControllerConfig, SchedulingConfig);
 # test_controller_core.py keeps them equal. Angles in rad, torques in N m, SI units throughout.
 /**:
   ros__parameters:

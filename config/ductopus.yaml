@@ -3,7 +3,7 @@
 # Units are SI unless stated. Values from the paper (ductopus-paper.tex) are marked (paper);
 # values the paper identifies but does not print are marked ASSUMPTION — replace them with
 # identified ones (`identify` writes a file of this form).
-# ductopus_ros.core.params validates this file; its dataclass defaults equal these values.
+# ductopus_ros.core.util.params validates this file; its dataclass defaults equal these values.
 /**:
   ros__parameters:
     body:

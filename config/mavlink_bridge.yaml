@@ -1,5 +1,5 @@
 # mavlink_bridge node: MAVLink 2 link to the flight board. ROS 2 parameter file; `/**`
-# so any namespace works. Units in brackets. Defaults equal ductopus_ros.core.mavlink_link.BridgeParams
+# so any namespace works. Units in brackets. Defaults equal ductopus_ros.core.mavlink.mavlink_bridge.BridgeParams
 # (test/test_mavlink_core.py keeps them equal). The maps (maps.*) must match the board firmware
 # (docs/real-vehicle.md, the flight-board firmware contract) and the sim's board stand-in.
 /**:

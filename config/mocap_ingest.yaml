@@ -1,5 +1,5 @@
 # mocap_ingest parameters (ROS 2 parameter file). `/**/mocap_ingest` matches the node in any
-# namespace. Defaults equal ductopus_ros.core.mocap_pipeline.MocapIngestParams (a test checks).
+# namespace. Defaults equal ductopus_ros.core.mocap.mocap_ingest.MocapIngestParams (a test checks).
 # Start: ros2 run ductopus_ros mocap_ingest --ros-args --params-file config/mocap_ingest.yaml
 /**/mocap_ingest:
   ros__parameters:

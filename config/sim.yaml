@@ -1,7 +1,7 @@
 # sim node parameters (ROS 2 parameter-file form). Start with the vehicle file too:
 #   ros2 run ductopus_ros sim --ros-args --params-file config/ductopus.yaml --params-file config/sim.yaml
 # Units are SI. ASSUMPTION marks values not measured on the prototype. The dataclasses in
-# ductopus_ros/core/simulator.py (SimConfig, SimNodeParams) hold the same defaults and validate
+# ductopus_ros/core/sim/sim.py (SimConfig, SimNodeParams) hold the same defaults and validate
 # every value at start-up (a bad value stops the node with the key, value and expectation).
 # Node parameters marked (live) can be changed at run time; SimConfig values changed at run
 # time take effect on the next sim/reset; the rest need a restart.

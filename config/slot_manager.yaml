@@ -1,6 +1,6 @@
 # slot_manager node: the eight electromagnet payload slots (paper Sec. IV).
 # ROS 2 parameter file; `/**` so any namespace works. Units in brackets; defaults equal the
-# dataclass ductopus_ros.core.slots.SlotManagerParams (a test keeps them equal). Slot geometry and
+# dataclass ductopus_ros.core.payload.slot_manager.SlotManagerParams (a test keeps them equal). Slot geometry and
 # the magnet hold model come from config/ductopus.yaml (slots.*, magnet.*, vane.*).
 /**:
   ros__parameters:

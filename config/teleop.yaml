@@ -1,6 +1,6 @@
 # teleop node: pilot input (sensor_msgs/Joy on `joy`) -> control/setpoint (paper Sec. VI-B).
 # ROS 2 parameter file; `/**` so any namespace works. Units in brackets; defaults equal the
-# dataclass ductopus_ros.core.teleop.TeleopParams (a test keeps them equal).
+# dataclass ductopus_ros.core.control.teleop.TeleopParams (a test keeps them equal).
 # Defaults suit a mode-2 gamepad through the ROS `joy` game_controller_node
 # (axes LEFTX=0 LEFTY=1 RIGHTX=2 RIGHTY=3, left/up positive; buttons A=0 B=1 X=2 Y=3 BACK=4).
 # For the board's RC receiver run with `-r joy:=rc/joy` and set the indices to the bridge's

@@ -1,7 +1,7 @@
 """Small helpers every node shares: parameters from frozen dataclasses, diagnostics, main().
 
 Nodes stay thin: they declare their parameters from a frozen dataclass of ``core`` (with units and
-bounds in its field metadata), validate them with :func:`ductopus_ros.core.params.from_flat`, and
+bounds in its field metadata), validate them with :func:`ductopus_ros.core.util.params.from_flat`, and
 reject bad run-time changes with the same message.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from .core import params as P
+from .core.util import params as P
 from .lean_executor import LeanExecutor
 
 T = TypeVar("T")

@@ -1,4 +1,5 @@
-"""Allocation (core/allocation.py): exact inverse, the paper's vane pattern, limits and priority."""
+"""Allocation (core/allocation/actuator_allocator.py): exact inverse, the paper's vane pattern,
+limits and priority."""
 from __future__ import annotations
 
 import dataclasses
@@ -7,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from ductopus_ros.core import allocation as AL
-from ductopus_ros.core.actuator_model import airspeed_factor, wrench_from_actuators
-from ductopus_ros.core.allocation import Allocator, AllocatorConfig
-from ductopus_ros.core.params import VehicleParams, from_flat, read_parameter_file
+from ductopus_ros.core.allocation import actuator_allocator as AL
+from ductopus_ros.core.allocation.actuator_allocator import Allocator, AllocatorConfig
+from ductopus_ros.core.allocation.actuator_model import airspeed_factor, wrench_from_actuators
+from ductopus_ros.core.util.params import VehicleParams, from_flat, read_parameter_file
 from harness import CONFIG
 
 V = VehicleParams()

@@ -23,8 +23,8 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from ductopus_ros import names
-from ductopus_ros.core import msg_definitions as md
-from ductopus_ros.core import rosbag2 as rb
+from ductopus_ros.core.recording import msg_definitions as md
+from ductopus_ros.core.recording import rosbag2 as rb
 from harness import LIB, NodeProcess, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""AttitudeController (core/controller.py): arming, failsafe, emergency stop, bad input,
+"""AttitudeController (core/control/attitude_controller.py): arming, failsafe, emergency stop, bad input,
 bumpless parameter changes, altitude hold, parameter files."""
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from itertools import pairwise
 import numpy as np
 import pytest
 
-from ductopus_ros.core.controller import (
+from ductopus_ros.core.control.attitude_controller import (
     MODE_ARMED,
     MODE_DISARMED,
     MODE_EMERGENCY,
@@ -23,7 +23,7 @@ from ductopus_ros.core.controller import (
     Setpoint,
     StateSample,
 )
-from ductopus_ros.core.params import ParameterError, VehicleParams, from_flat, read_parameter_file
+from ductopus_ros.core.util.params import ParameterError, VehicleParams, from_flat, read_parameter_file
 from harness import CONFIG
 
 V = VehicleParams()
@@ -280,7 +280,7 @@ def test_parameter_file_equals_the_defaults() -> None:
 
 
 def test_position_hold_tilts_towards_the_target_for_any_yaw() -> None:
-    from ductopus_ros.core.outer_loop import PositionHold, PositionHoldConfig
+    from ductopus_ros.core.control.outer_loop import PositionHold, PositionHoldConfig
     ph = PositionHold(PositionHoldConfig(ki_1_s3=0.0), 9.81)
     roll, pitch = ph.update(0.01, (0, 0, -1), (0, 0, 0), (0.1, 0, -1), yaw_rad=0.0)   # target north
     assert pitch < 0.0 and abs(roll) < 1e-12            # nose down to accelerate forward

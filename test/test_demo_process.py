@@ -24,7 +24,7 @@ import pytest
 import yaml
 
 from ductopus_ros import names
-from ductopus_ros.core import scenario as S
+from ductopus_ros.core.offline import scenario as S
 from ductopus_ros.tools.demo_graph import Graph, GraphOptions, check_bag
 from harness import ROOT
 

@@ -1,4 +1,4 @@
-"""Rigid-body plant (core/dynamics.py) against analytic results: free fall, hover, torques,
+"""Rigid-body plant (core/sim/dynamics.py) against analytic results: free fall, hover, torques,
 conservation of energy and angular momentum, ground contact, gusts."""
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ductopus_ros.core import frames as F
-from ductopus_ros.core.dynamics import (
+from ductopus_ros.core.sim.dynamics import (
     GroundParams,
     GustParams,
     Gusts,
@@ -16,7 +15,8 @@ from ductopus_ros.core.dynamics import (
     RigidBody,
     inertia_matrix,
 )
-from ductopus_ros.core.params import VehicleParams
+from ductopus_ros.core.util import frames as F
+from ductopus_ros.core.util.params import VehicleParams
 
 V = VehicleParams()
 G = V.body.gravity_m_s2

@@ -1,4 +1,4 @@
-"""Extended state observer (core/eso.py): poles, exact ZOH chaining, disturbance tracking, wrap."""
+"""Extended state observer (core/control/eso.py): poles, exact ZOH chaining, disturbance tracking, wrap."""
 from __future__ import annotations
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from ductopus_ros.core.eso import (
+from ductopus_ros.core.control.eso import (
     ExtendedStateObserver,
     continuous_gains,
     current_gains,

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from ductopus_ros.core import frames as F
+from ductopus_ros.core.util import frames as F
 
 S45 = math.sqrt(0.5)
 DEG = math.pi / 180

@@ -9,9 +9,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from ductopus_ros.core import bench_data
-from ductopus_ros.core.bench_data import BenchConfig
-from ductopus_ros.core.identify import (
+from ductopus_ros.core.offline import rig_data
+from ductopus_ros.core.offline.identify import (
     BadLogError,
     IdentifyOptions,
     identify,
@@ -19,13 +18,14 @@ from ductopus_ros.core.identify import (
     robust_linear_fit,
     t_quantile,
 )
-from ductopus_ros.core.params import load_vehicle
+from ductopus_ros.core.offline.rig_data import RigConfig
+from ductopus_ros.core.util.params import load_vehicle
 from ductopus_ros.tools import identify as tool
 from harness import LIB, VEHICLE_PARAMS
 
 PRIOR = load_vehicle(VEHICLE_PARAMS)
 # A vehicle that differs from the prior: the fit must find these, not echo the config.
-OTHER = bench_data.with_true_coefficients(PRIOR, c_tz=(1.06e-5, 8.7e-6), c_mz=(1.45e-7, -1.9e-7),
+OTHER = rig_data.with_true_coefficients(PRIOR, c_tz=(1.06e-5, 8.7e-6), c_mz=(1.45e-7, -1.9e-7),
                                           c_m_delta=0.00162, deflection_max=78.0)
 MOUNT = dict(mount_rpy_deg=(0.0, 0.0, 90.0), mount_offset_m=(0.003, -0.002, 0.12))
 
@@ -33,7 +33,7 @@ MOUNT = dict(mount_rpy_deg=(0.0, 0.0, 90.0), mount_offset_m=(0.003, -0.002, 0.12
 @pytest.fixture(scope="module")
 def base_log():
     """The config vehicle on the bench: noise 0.1 N / 0.003 N m, biases, weight, mount offset."""
-    return bench_data.simulate(PRIOR, BenchConfig(seed=7))
+    return rig_data.simulate(PRIOR, RigConfig(seed=7))
 
 
 def refused(log, tests=(1, 2), opts=IdentifyOptions()):
@@ -43,15 +43,15 @@ def refused(log, tests=(1, 2), opts=IdentifyOptions()):
 
 
 @pytest.mark.parametrize("truth_name", ["config", "other"])
-def test_recovers_true_coefficients_within_2pct_from_noisy_biased_bench_data(truth_name, base_log):
+def test_recovers_true_coefficients_within_2pct_from_noisy_biased_rig_data(truth_name, base_log):
     truth = PRIOR if truth_name == "config" else OTHER
     if truth_name == "config":
         log, opts = base_log, IdentifyOptions()
     else:   # another vehicle, nose along the sensor y, an offset and a slow bias drift
-        cfg = BenchConfig(seed=3, drift_per_s=(0.002, 0.0, 0.004, 0.0, 0.0, 0.0),
+        cfg = RigConfig(seed=3, drift_per_s=(0.002, 0.0, 0.004, 0.0, 0.0, 0.0),
                           force_bias_n=(-1.0, 2.0, -3.0), torque_bias_n_m=(0.05, 0.03, -0.02),
                           **MOUNT)
-        log, opts = bench_data.simulate(truth, cfg), IdentifyOptions(**MOUNT)
+        log, opts = rig_data.simulate(truth, cfg), IdentifyOptions(**MOUNT)
     res = identify(log, PRIOR, opts)
     errors = recovery_errors(res, truth)
     assert set(errors) == {"c_m_delta", "deflection_max", "max_torque", "c_tz1", "c_tz2",
@@ -93,7 +93,7 @@ def test_both_motors_moved_together_is_refused_as_collinear(base_log):
 
 
 def test_empty_log_is_refused_naming_what_is_missing():
-    empty = bench_data.BenchLog(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 4)), np.zeros(0),
+    empty = rig_data.RigLog(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 4)), np.zeros(0),
                                 np.zeros((0, 3)), np.zeros((0, 3)))
     err, text = refused(empty)
     assert "the log is empty" in text and "no actuator commands" in text and "--wrench-topic" in text
@@ -192,8 +192,8 @@ def test_confidence_intervals_cover_the_truth_about_95pct_of_the_time():
 
 def test_cli_on_a_bag_writes_plots_and_a_parameter_file_that_loads(tmp_path):
     bag = tmp_path / "bench_bag"
-    log = bench_data.simulate(OTHER, BenchConfig(seed=11, **MOUNT))
-    bench_data.write_bag(log, bag, tool.COMMAND_TOPIC, tool.WRENCH_TOPIC)
+    log = rig_data.simulate(OTHER, RigConfig(seed=11, **MOUNT))
+    rig_data.write_bag(log, bag, tool.COMMAND_TOPIC, tool.WRENCH_TOPIC)
     out = tmp_path / "identified.yaml"
     rc = tool.main([str(bag), "--out", str(out), "--plots", str(tmp_path / "plots"),
                     "--prior", str(VEHICLE_PARAMS), "--mount-rpy-deg", "0,0,90",
@@ -217,7 +217,7 @@ def test_cli_on_a_bag_writes_plots_and_a_parameter_file_that_loads(tmp_path):
 def test_installed_identify_refuses_a_constant_input_csv_with_exit_2(tmp_path, base_log):
     log = base_log.copy()
     log.cmd_rotor_speed[:, 0] = 650.0
-    csv_path = bench_data.write_csv(log, tmp_path / "bench.csv", comment="rotor 1 stuck")
+    csv_path = rig_data.write_csv(log, tmp_path / "bench.csv", comment="rotor 1 stuck")
     out = tmp_path / "never.yaml"
     proc = subprocess.run([str(LIB / "identify"), str(csv_path), "--tests", "2", "--out",
                            str(out)], capture_output=True, text=True, timeout=60)
@@ -235,7 +235,7 @@ def test_csv_with_a_missing_column_is_an_input_error(tmp_path, capsys):
 
 def test_bag_without_the_topics_is_refused_as_empty(tmp_path, capsys, base_log):
     bag = tmp_path / "other_topics"
-    bench_data.write_bag(base_log, bag, "some/cmd", "some/wrench")
+    rig_data.write_bag(base_log, bag, "some/cmd", "some/wrench")
     assert tool.main([str(bag), "--out", str(tmp_path / "x.yaml")]) == 2
     err = capsys.readouterr().err
     assert "topics in the bag: some/cmd" in err and "the log is empty" in err
@@ -243,7 +243,7 @@ def test_bag_without_the_topics_is_refused_as_empty(tmp_path, capsys, base_log):
 
 def test_settle_window_drops_transients(base_log):
     res = identify(base_log, PRIOR, IdentifyOptions(settle_s=0.3))
-    steps = bench_data.schedule(PRIOR, BenchConfig())
+    steps = rig_data.schedule(PRIOR, RigConfig())
     changes = 1 + sum(steps[i][1:] != steps[i - 1][1:] for i in range(1, len(steps)))
     # 0.3 s after every command change at 100 Hz = 30 samples each
     assert res.samples.dropped["settling"] == changes * 30
@@ -251,10 +251,10 @@ def test_settle_window_drops_transients(base_log):
 
 
 def test_truncated_bag_is_an_input_error_and_fits_after_bag_recover(tmp_path, capsys, base_log):
-    from ductopus_ros.core.rosbag2 import recover_bag
+    from ductopus_ros.core.recording.rosbag2 import recover_bag
 
     bag = tmp_path / "killed"
-    bench_data.write_bag(base_log, bag, tool.COMMAND_TOPIC, tool.WRENCH_TOPIC)
+    rig_data.write_bag(base_log, bag, tool.COMMAND_TOPIC, tool.WRENCH_TOPIC)
     f = next(bag.glob("*.mcap"))
     f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])     # the recorder was killed
     assert tool.main([str(bag), "--out", str(tmp_path / "x.yaml")]) == 1
@@ -266,7 +266,7 @@ def test_truncated_bag_is_an_input_error_and_fits_after_bag_recover(tmp_path, ca
 
 
 def test_command_jitter_is_not_a_change_but_a_ramp_makes_change_points():
-    from ductopus_ros.core.identify import command_change_points
+    from ductopus_ros.core.offline.identify import command_change_points
 
     rng = np.random.default_rng(2)
     n = 200

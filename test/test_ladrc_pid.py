@@ -1,4 +1,5 @@
-"""LADRC and PID axis controllers (core/ladrc.py, core/pid.py) on the roll-axis reference loop.
+"""LADRC and PID axis controllers (core/control/ladrc.py, core/control/pid.py) on the roll-axis
+reference loop.
 
 The loop (controller.simulate_roll_load_step) is the rigid roll axis with the paper's inertia
 (0.02 kg m^2), the allocator, a 20 ms servo lag with the 860 unit/s slew limit, 120 Hz mocap with
@@ -10,10 +11,10 @@ import math
 
 import pytest
 
-from ductopus_ros.core.controller import ControllerConfig, simulate_roll_load_step
-from ductopus_ros.core.ladrc import ActuatorLag, LadrcAxis
-from ductopus_ros.core.params import VehicleParams
-from ductopus_ros.core.pid import PidAxis, pid_gains_for_bandwidth
+from ductopus_ros.core.control.attitude_controller import ControllerConfig, simulate_roll_load_step
+from ductopus_ros.core.control.ladrc import ActuatorLag, LadrcAxis
+from ductopus_ros.core.control.pid import PidAxis, pid_gains_for_bandwidth
+from ductopus_ros.core.util.params import VehicleParams
 
 V = VehicleParams()
 LOAD_65G = 0.065 * 9.81 * 0.175     # 0.1116 N m: 65 g at the paper's 0.175 m lever
@@ -190,7 +191,7 @@ def test_delay_compensation_keeps_the_loop_damped_at_30ms_latency() -> None:
     # The roll axis at 30 ms mocap latency (a busy computer): with the paper's ESO a 0.05 N m
     # step takes ~1.9 s to settle (measured recovery 1.93 s, IAE 27.5 mrad s); compensated it is
     # back within 0.5 deg in ~0.36 s (IAE 5.9 mrad s) - close to its 5 ms latency figures.
-    from ductopus_ros.core.controller import LadrcConfig
+    from ductopus_ros.core.control.attitude_controller import LadrcConfig
     off = simulate_roll_load_step(V, ControllerConfig(ladrc=LadrcConfig(delay_compensation_max_s=0.0)),
                                   step_time_s=1.5, duration_s=3.5, mocap_latency_s=0.03,
                                   load_torque_n_m=0.05)

@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from ductopus_ros import names
-from ductopus_ros.core.params import flatten, read_parameter_file
+from ductopus_ros.core.util.params import flatten, read_parameter_file
 from harness import LIB, ROOT, NodeProcess, wait_until
 
 LAUNCH = ROOT / "launch"

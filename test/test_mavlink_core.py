@@ -17,9 +17,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink reads it on import: the E402 imports below
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
-from ductopus_ros.core import params as P  # noqa: E402
-from ductopus_ros.core.board_standin import BoardStandin  # noqa: E402
-from ductopus_ros.core.mavlink_link import (  # noqa: E402
+from ductopus_ros.core.mavlink.maps import ActuatorMap, MagnetMap, MavlinkMaps, RcMap  # noqa: E402
+from ductopus_ros.core.mavlink.mavlink_bridge import (  # noqa: E402
     SLOT_CONFIRMED,
     SLOT_FAULT,
     BridgeParams,
@@ -30,7 +29,8 @@ from ductopus_ros.core.mavlink_link import (  # noqa: E402
     sequence_gap,
     stamp_to_usec,
 )
-from ductopus_ros.core.mavlink_maps import ActuatorMap, MagnetMap, MavlinkMaps, RcMap  # noqa: E402
+from ductopus_ros.core.sim.board_standin import BoardStandin  # noqa: E402
+from ductopus_ros.core.util import params as P  # noqa: E402
 from harness import CONFIG  # noqa: E402
 
 KEY = bytes(range(32))

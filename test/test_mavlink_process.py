@@ -1,6 +1,6 @@
 """mavlink_bridge as a real process <-> the board stand-in in this test process, over UDP loopback.
 
-The board stand-in (``core/board_standin.py``, what the sim runs in board mode) is pumped by a
+The board stand-in (``core/sim/board_standin.py``, what the sim runs in board mode) is pumped by a
 thread here; the installed ``mavlink_bridge`` executable talks to it on a free port; the test's
 ROS peer publishes what the controller, allocator and slot manager would and watches
 ``board/status``, ``rc/joy``. Faults are caused, not mocked: SIGKILL of the bridge, forged frames
@@ -22,7 +22,7 @@ os.environ.setdefault("MAVLINK20", "1")  # pymavlink reads it on import: the E40
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
 from ductopus_ros import names  # noqa: E402
-from ductopus_ros.core.board_standin import BoardStandin  # noqa: E402
+from ductopus_ros.core.sim.board_standin import BoardStandin  # noqa: E402
 from harness import CONFIG, NodeProcess, wait_until  # noqa: E402
 
 KEY = bytes(range(100, 132))
@@ -321,7 +321,7 @@ def test_bridge_refuses_to_start_when_signing_required_without_a_usable_key(tmp_
 
 def test_random_bytes_are_counted_not_fatal_and_a_refused_slot_is_reported_fault(
         peer, procs, board_pump):
-    from ductopus_ros.core.mavlink_maps import MagnetMap, MavlinkMaps
+    from ductopus_ros.core.mavlink.maps import MagnetMap, MavlinkMaps
 
     # this board has no output for slot 8 (channel 16): it answers DENIED
     pump = board_pump(maps=MavlinkMaps(magnets=MagnetMap(
@@ -461,7 +461,7 @@ def test_closed_loop_hovers_through_mavlink(peer, procs):
     sp = AttitudeSetpoint()
     sp.thrust_mode = AttitudeSetpoint.THRUST_ALTITUDE
     sp.altitude = 1.0
-    from ductopus_ros.core.params import VehicleParams
+    from ductopus_ros.core.util.params import VehicleParams
     sp.thrust = VehicleParams().hover_thrust_n
     pub = peer.publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
     wait_until(lambda: pub.get_subscription_count() > 0, 10, what="controller subscribed")

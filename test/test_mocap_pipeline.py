@@ -7,9 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ductopus_ros.core import frames as F
-from ductopus_ros.core import params as P
-from ductopus_ros.core.mocap_pipeline import (
+from ductopus_ros.core.mocap.mocap_ingest import (
     ClockMapper,
     FilterParams,
     HealthParams,
@@ -20,6 +18,8 @@ from ductopus_ros.core.mocap_pipeline import (
     motive_to_ned,
     ned_to_motive,
 )
+from ductopus_ros.core.util import frames as F
+from ductopus_ros.core.util import params as P
 
 S45 = math.sqrt(0.5)
 
@@ -269,7 +269,7 @@ def test_config_file_matches_the_dataclass_defaults():
 
 
 def test_scalar_rate_math_equals_the_frames_reference():
-    from ductopus_ros.core.mocap_pipeline import _qconj_mul, _rate_from_dq
+    from ductopus_ros.core.mocap.mocap_ingest import _qconj_mul, _rate_from_dq
     rng = np.random.default_rng(7)
     for _ in range(200):
         q0 = F.quat_normalize(rng.normal(size=4))

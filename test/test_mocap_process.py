@@ -22,7 +22,7 @@ from ductopus_interfaces.msg import AttitudeState
 from geometry_msgs.msg import PoseStamped
 
 from ductopus_ros import names
-from ductopus_ros.core import frames as F
+from ductopus_ros.core.util import frames as F
 from harness import NodeProcess, wait_until
 
 RATE_HZ = 120.0
@@ -44,7 +44,7 @@ def wobble(fn: int, rate_hz: float) -> tuple[float, float, float, np.ndarray]:
 
 def wobble_body_rate(fn: int, rate_hz: float) -> np.ndarray:
     """Analytic FRD body rate of :func:`wobble` (omega = Q^-1 eta_dot)."""
-    from ductopus_ros.core import frames as F
+    from ductopus_ros.core.util import frames as F
     t = fn / rate_hz
     roll, pitch, _, _ = wobble(fn, rate_hz)
     eta_dot = np.array([0.3 * 2 * math.pi * 0.5 * math.cos(2 * math.pi * 0.5 * t),
@@ -54,9 +54,9 @@ def wobble_body_rate(fn: int, rate_hz: float) -> np.ndarray:
 
 def _child(conn: Any, kwargs: dict, rate_hz: float, up_axis: str,
            static_quat_xyzw: Sequence[float] | None) -> None:
-    from ductopus_ros.core import frames as F
-    from ductopus_ros.core.mocap_pipeline import ned_to_motive
-    from ductopus_ros.core.natnet_server import MotiveServer
+    from ductopus_ros.core.mocap.mocap_ingest import ned_to_motive
+    from ductopus_ros.core.sim.motive_server import MotiveServer
+    from ductopus_ros.core.util import frames as F
 
     srv = MotiveServer(**kwargs)
     conn.send(("ports", srv.command_port, srv.data_port))

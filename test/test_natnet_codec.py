@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from ductopus_ros.core import natnet as N
-from ductopus_ros.core.natnet_client import NatNetClient, NatNetClientConfig
-from ductopus_ros.core.natnet_server import MotiveServer
+from ductopus_ros.core.mocap import natnet as N
+from ductopus_ros.core.mocap.natnet_client import NatNetClient, NatNetClientConfig
+from ductopus_ros.core.sim.motive_server import MotiveServer
 
 REPO = Path(__file__).resolve().parents[1]
 TESTDATA = Path(__file__).resolve().parent / "data" / "natnet"   # see its README.md

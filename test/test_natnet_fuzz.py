@@ -25,9 +25,9 @@ from test_mocap_process import (
 )
 
 from ductopus_ros import names
-from ductopus_ros.core import frames as F
-from ductopus_ros.core import natnet as N
-from ductopus_ros.core.mocap_pipeline import ned_to_motive
+from ductopus_ros.core.mocap import natnet as N
+from ductopus_ros.core.mocap.mocap_ingest import ned_to_motive
+from ductopus_ros.core.util import frames as F
 
 TESTDATA = Path(__file__).resolve().parent / "data" / "natnet"   # see its README.md
 CODEC_PACKETS = 100_000

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from ductopus_ros.core import attachment
-from ductopus_ros.core import params as P
+from ductopus_ros.core.payload import attachment
+from ductopus_ros.core.util import params as P
 from harness import CONFIG, VEHICLE_PARAMS
 
 

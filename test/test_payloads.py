@@ -1,4 +1,4 @@
-"""Payloads and electromagnets (core/payloads.py through the Simulator): the paper's calibration
+"""Payloads and electromagnets (core/sim/payloads.py through the Simulator): the paper's calibration
 (60 g single, 110 g pair, ~0.12 N m for 70 g at one slot), mass properties by the parallel-axis
 theorem, release with field decay, and loads falling under acceleration."""
 from __future__ import annotations
@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from ductopus_ros.core import attachment as A
-from ductopus_ros.core.dynamics import inertia_matrix
-from ductopus_ros.core.params import VehicleParams
-from ductopus_ros.core.payloads import Payloads, point_mass_inertia
-from ductopus_ros.core.simulator import ActuatorDemand, InitialParams, SimConfig, Simulator
+from ductopus_ros.core.payload import attachment as A
+from ductopus_ros.core.sim.dynamics import inertia_matrix
+from ductopus_ros.core.sim.payloads import Payloads, point_mass_inertia
+from ductopus_ros.core.sim.sim import ActuatorDemand, InitialParams, SimConfig, Simulator
+from ductopus_ros.core.util.params import VehicleParams
 
 V = VehicleParams()
 G = V.body.gravity_m_s2

@@ -21,8 +21,8 @@ from ductopus_interfaces.msg import (
 from rclpy.serialization import serialize_message
 
 from ductopus_ros import names
-from ductopus_ros.core import msg_definitions as md
-from ductopus_ros.core import rosbag2 as rb
+from ductopus_ros.core.recording import msg_definitions as md
+from ductopus_ros.core.recording import rosbag2 as rb
 from ductopus_ros.tools import plot_bag
 
 RATE_HZ = 100.0

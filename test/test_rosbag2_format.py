@@ -1,4 +1,4 @@
-"""rosbag2 MCAP bags written by ductopus_ros.core.rosbag2, read back by independent readers
+"""rosbag2 MCAP bags written by ductopus_ros.core.recording.rosbag2, read back by independent readers
 (rosbags as a bag directory, mcap + mcap-ros2-support), in Jazzy's exact form; recovery of
 truncated files; clear errors for empty and corrupt ones."""
 from __future__ import annotations
@@ -20,8 +20,8 @@ from rosbags.rosbag2 import Reader as Rosbag2Reader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from std_msgs.msg import UInt64
 
-from ductopus_ros.core import msg_definitions as md
-from ductopus_ros.core import rosbag2 as rb
+from ductopus_ros.core.recording import msg_definitions as md
+from ductopus_ros.core.recording import rosbag2 as rb
 
 STATE_T = "ductopus_interfaces/msg/AttitudeState"
 SLOTS_T = "ductopus_interfaces/msg/SlotArray"

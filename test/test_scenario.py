@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import yaml
 
-from ductopus_ros.core import metrics as M
-from ductopus_ros.core import scenario as S
-from ductopus_ros.core.attachment import load_torque_frd
-from ductopus_ros.core.params import SlotParams, VaneParams
+from ductopus_ros.core.offline import metrics as M
+from ductopus_ros.core.offline import scenario as S
+from ductopus_ros.core.payload.attachment import load_torque_frd
+from ductopus_ros.core.util.params import SlotParams, VaneParams
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios"

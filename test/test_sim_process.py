@@ -22,8 +22,8 @@ from geometry_msgs.msg import PoseStamped
 from std_srvs.srv import SetBool, Trigger
 
 from ductopus_ros import names
-from ductopus_ros.core import frames as F
-from ductopus_ros.core.params import VehicleParams
+from ductopus_ros.core.util import frames as F
+from ductopus_ros.core.util.params import VehicleParams
 from harness import NodeProcess, wait_until
 
 V = VehicleParams()
@@ -155,7 +155,7 @@ def test_mocap_pose_and_natnet_frames_decode_to_the_simulated_pose(peer, procs, 
     assert t.source == AttitudeState.SOURCE_SIM_TRUTH and t.yaw == pytest.approx(0.4, abs=1e-9)
 
     # NatNet side: connect as a Motive client would, decode frames, convert Y-up -> NED
-    from ductopus_ros.core.natnet_client import NatNetClient, NatNetClientConfig
+    from ductopus_ros.core.mocap.natnet_client import NatNetClient, NatNetClientConfig
     client = NatNetClient(NatNetClientConfig(command_port=port, rigid_body_name="ductopus"))
     frames = []
     try:

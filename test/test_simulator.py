@@ -1,4 +1,4 @@
-"""The Simulator facade (core/simulator.py): actuator model and lags, equilibrium, mocap emulation,
+"""The Simulator facade (core/sim/sim.py): actuator model and lags, equilibrium, mocap emulation,
 determinism, and the ROS-free closed loop with the project's controller and allocator."""
 from __future__ import annotations
 
@@ -8,14 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from ductopus_ros.core import actuator_model as AM
-from ductopus_ros.core import frames as F
-from ductopus_ros.core.allocation import Allocator
-from ductopus_ros.core.controller import AttitudeController, Setpoint
-from ductopus_ros.core.dynamics import GustParams
-from ductopus_ros.core.mocap_emulator import MocapEmulator, MocapParams
-from ductopus_ros.core.params import VehicleParams
-from ductopus_ros.core.simulator import (
+from ductopus_ros.core.allocation import actuator_model as AM
+from ductopus_ros.core.allocation.actuator_allocator import Allocator
+from ductopus_ros.core.control.attitude_controller import AttitudeController, Setpoint
+from ductopus_ros.core.sim.dynamics import GustParams
+from ductopus_ros.core.sim.mocap_emulator import MocapEmulator, MocapParams
+from ductopus_ros.core.sim.sim import (
     ActuatorDemand,
     ActuatorParams,
     CoreClosedLoop,
@@ -23,6 +21,8 @@ from ductopus_ros.core.simulator import (
     SimConfig,
     Simulator,
 )
+from ductopus_ros.core.util import frames as F
+from ductopus_ros.core.util.params import VehicleParams
 
 V = VehicleParams()
 G = V.body.gravity_m_s2
@@ -209,8 +209,8 @@ def test_closed_loop_rejects_a_45g_load_handed_to_slot_3():
 def test_config_sim_yaml_is_valid_and_equals_the_dataclass_defaults():
     from pathlib import Path
 
-    from ductopus_ros.core import params as P
-    from ductopus_ros.core.simulator import SimNodeParams
+    from ductopus_ros.core.sim.sim import SimNodeParams
+    from ductopus_ros.core.util import params as P
 
     flat = P.read_parameter_file(Path(__file__).resolve().parents[1] / "config" / "sim.yaml")
     sim_keys = set(P.to_flat(SimConfig()))

@@ -16,8 +16,8 @@ from ductopus_interfaces.srv import SetSlot
 from std_srvs.srv import Trigger
 
 from ductopus_ros import names
-from ductopus_ros.core.attachment import load_torque_frd
-from ductopus_ros.core.params import SlotParams
+from ductopus_ros.core.payload.attachment import load_torque_frd
+from ductopus_ros.core.util.params import SlotParams
 from harness import CONFIG, NodeProcess, wait_until
 
 SM_CONFIG = CONFIG / "slot_manager.yaml"

@@ -1,4 +1,4 @@
-"""Unit tests of core/slots.py: the slot manager's decisions without ROS (paper Sec. IV)."""
+"""Unit tests of core/payload/slot_manager.py: the slot manager's decisions without ROS (paper Sec. IV)."""
 from __future__ import annotations
 
 import dataclasses
@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ductopus_ros.core import params as P
-from ductopus_ros.core import slots as S
-from ductopus_ros.core.attachment import hold_margin_n, load_torque_frd
+from ductopus_ros.core.payload import slot_manager as S
+from ductopus_ros.core.payload.attachment import hold_margin_n, load_torque_frd
+from ductopus_ros.core.util import params as P
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 G = 9.81
@@ -536,9 +536,9 @@ class EsoTap:
 
 
 def test_core_closed_loop_estimates_the_paper_loads_and_detects_a_real_drop():
-    from ductopus_ros.core.allocation import Allocator
-    from ductopus_ros.core.controller import AttitudeController, Setpoint
-    from ductopus_ros.core.simulator import CoreClosedLoop, InitialParams, SimConfig, Simulator
+    from ductopus_ros.core.allocation.actuator_allocator import Allocator
+    from ductopus_ros.core.control.attitude_controller import AttitudeController, Setpoint
+    from ductopus_ros.core.sim.sim import CoreClosedLoop, InitialParams, SimConfig, Simulator
 
     v = P.VehicleParams()
     sim = Simulator(v, SimConfig(initial=InitialParams(altitude_m=1.0, hovering=True)))

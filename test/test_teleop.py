@@ -1,4 +1,4 @@
-"""Unit tests of core/teleop.py: stick shaping, yaw integration, thrust/climb mapping, switch edges,
+"""Unit tests of core/control/teleop.py: stick shaping, yaw integration, thrust/climb mapping, switch edges,
 lost pilot. No ROS; time is passed explicitly."""
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ import math
 
 import pytest
 
-from ductopus_ros.core import params as P
-from ductopus_ros.core.teleop import (
+from ductopus_ros.core.control.teleop import (
     Action,
     PilotState,
     Teleop,
@@ -19,6 +18,7 @@ from ductopus_ros.core.teleop import (
     shape_stick,
     throttle_to_thrust,
 )
+from ductopus_ros.core.util import params as P
 from harness import CONFIG
 
 # Default gamepad map: axes [yaw(0), throttle(1), roll(2), pitch(3)], buttons A=arm B=disarm Y=alt BACK=kill

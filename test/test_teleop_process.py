@@ -218,12 +218,12 @@ def test_arm_and_kill_switches_reach_the_real_attitude_controller(peer, procs):
 
 
 class RcBoard:
-    """The flight board with its RC receiver: the project's board stand-in (core/board_standin.py)
+    """The flight board with its RC receiver: the project's board stand-in (core/sim/board_standin.py)
     pumped in a thread, sending RC_CHANNELS at 20 Hz while the transmitter is on."""
 
     def __init__(self) -> None:
         os.environ.setdefault("MAVLINK20", "1")
-        from ductopus_ros.core.board_standin import BoardStandin
+        from ductopus_ros.core.sim.board_standin import BoardStandin
 
         self.board = BoardStandin("udpin:127.0.0.1:0")
         self.pwm = [1500, 1500, 1000, 1500, 1100, 1100, 1100, 1100]   # sticks centred, throttle low

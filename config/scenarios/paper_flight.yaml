@@ -9,7 +9,7 @@
 # manoeuvre is flown. One over-capacity request (80 g on one magnet, > the ~60 g hold) is made on
 # the way and must be refused.
 #
-# Steps: see ductopus_ros/core/scenario.py for every kind and field. Angles in degrees, masses in g.
+# Steps: see ductopus_ros/core/offline/scenario.py for every kind and field. Angles in degrees, masses in g.
 scenario:
   name: paper_flight
   description: >

@@ -3,8 +3,9 @@
 Prints, per case and controller: peak attitude deviation (deg), recovery time to 0.5 deg (s),
 IAE (mrad s) and the per-tick compute time of AttitudeController.step (median, p99 in us of
 thread CPU time, so a preempted tick on a shared machine does not count as compute), plus
-the PID/LADRC ratios. The axis model (ductopus_ros.core.controller.simulate_roll_load_step) is the
-rigid roll axis (0.02 kg m^2) with the real allocator, a 20 ms servo lag with the 860 unit/s slew
+the PID/LADRC ratios. The axis model
+(ductopus_ros.core.control.attitude_controller.simulate_roll_load_step) is the rigid roll axis
+(0.02 kg m^2) with the real allocator, a 20 ms servo lag with the 860 unit/s slew
 limit, 120 Hz mocap with 5 ms latency and 1e-4 rad noise, a 30 Hz filtered rate, and the
 controller stepping on every sample and on a 200 Hz tick in between.
 
@@ -17,7 +18,7 @@ Cases:
 
 Options: --graph [RATE_HZ ...] runs attitude_controller + actuator_allocator as processes and
 measures state -> actuators/command latency and command gaps; --full also flies the
-25/35/45/65 g attach sequence in the 6-DOF core simulator (core/simulator.py CoreClosedLoop);
+25/35/45/65 g attach sequence in the 6-DOF core simulator (core/sim/sim.py CoreClosedLoop);
 --sweep runs the tuning sweep the defaults came from;
 --servo-rate changes the servo slew (unit/s) to show how much of the result is the actuator.
 """
@@ -31,8 +32,8 @@ import time
 
 import numpy as np
 
-from ductopus_ros.core.allocation import Allocator
-from ductopus_ros.core.controller import (
+from ductopus_ros.core.allocation.actuator_allocator import Allocator
+from ductopus_ros.core.control.attitude_controller import (
     AttitudeController,
     ControllerConfig,
     LadrcConfig,
@@ -40,8 +41,8 @@ from ductopus_ros.core.controller import (
     Setpoint,
     simulate_roll_load_step,
 )
-from ductopus_ros.core.params import VehicleParams
-from ductopus_ros.core.pid import pid_gains_for_bandwidth
+from ductopus_ros.core.control.pid import pid_gains_for_bandwidth
+from ductopus_ros.core.util.params import VehicleParams
 
 G = 9.81
 LEVER_M = 0.175
@@ -104,12 +105,12 @@ def allocator_cost(vehicle: VehicleParams) -> None:
 
 def full_sim(vehicle: VehicleParams, noise_rad: float | None) -> None:
     try:
-        from ductopus_ros.core.simulator import CoreClosedLoop, InitialParams, SimConfig, Simulator
+        from ductopus_ros.core.sim.sim import CoreClosedLoop, InitialParams, SimConfig, Simulator
     except ImportError as exc:
         print(f"--full: core simulator not available ({exc})")
         return
-    from ductopus_ros.core.controller import THRUST_ALTITUDE
-    from ductopus_ros.core.mocap_emulator import MocapParams
+    from ductopus_ros.core.control.attitude_controller import THRUST_ALTITUDE
+    from ductopus_ros.core.sim.mocap_emulator import MocapParams
     mocap = MocapParams() if noise_rad is None else MocapParams(attitude_noise_rad=noise_rad)
     seq = [([1], 0.025), ([5], 0.035), ([3], 0.045), ([7, 8], 0.065)]
     print(f"6-DOF core simulator, altitude hold at 1 m, mocap noise {mocap.attitude_noise_rad:g} rad, "

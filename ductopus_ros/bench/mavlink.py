@@ -37,7 +37,7 @@ def board_process(pipe) -> None:
 
     Keeps (stamp, latency) of every applied actuator frame; answers ("window", t0, t1) on the pipe
     with the latencies of frames stamped in [t0, t1], and "armed" with the armed flag."""
-    from ductopus_ros.core.board_standin import BoardStandin
+    from ductopus_ros.core.sim.board_standin import BoardStandin
 
     samples: list[tuple[float, float]] = []
 

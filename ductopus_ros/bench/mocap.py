@@ -30,9 +30,9 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 def _streamer(conn, rate_hz: float, seconds: float) -> None:
     """Child: serve NatNet and stream ``seconds`` of frames at ``rate_hz`` once a client is in."""
-    from ductopus_ros.core import frames as F
-    from ductopus_ros.core.mocap_pipeline import ned_to_motive
-    from ductopus_ros.core.natnet_server import MotiveServer
+    from ductopus_ros.core.mocap.mocap_ingest import ned_to_motive
+    from ductopus_ros.core.sim.motive_server import MotiveServer
+    from ductopus_ros.core.util import frames as F
 
     srv = MotiveServer(natnet_version=(4, 1, 0, 0), frame_rate_hz=rate_hz)
     conn.send(srv.command_port)

@@ -2,11 +2,13 @@
 
     python -m ductopus_ros.bench.paper [--scenario config/scenarios/paper_flight.yaml] [--json out.json]
 
-Flies the same scenario file the demo flies (``core.scenario`` time-line) in a ROS-free closed loop
-made of the very classes the nodes run: :class:`core.simulator.Simulator` (plant, actuator lags,
-payloads, magnets, mocap emulation at 120 Hz with latency and noise), :class:`core.controller.
-AttitudeController` (LADRC or PID, altitude hold), :class:`core.allocation.Allocator` and
-:class:`core.slots.SlotManager` (balance/capacity checks, slot suggestions, hit-and-hold duties).
+Flies the same scenario file the demo flies (``core.offline.scenario`` time-line) in a ROS-free
+closed loop made of the very classes the nodes run: :class:`core.sim.sim.Simulator` (plant,
+actuator lags, payloads, magnets, mocap emulation at 120 Hz with latency and noise),
+:class:`core.control.attitude_controller.AttitudeController` (LADRC or PID, altitude hold),
+:class:`core.allocation.actuator_allocator.Allocator` and
+:class:`core.payload.slot_manager.SlotManager` (balance/capacity checks, slot suggestions,
+hit-and-hold duties).
 The controller steps on every mocap frame at its arrival and on a 200 Hz tick between frames, fed
 the allocator's achieved wrench, as in the node graph.
 
@@ -28,11 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from ductopus_ros.bench import ROOT
-from ductopus_ros.core import frames as F
-from ductopus_ros.core import metrics as M
-from ductopus_ros.core import scenario as S
-from ductopus_ros.core.allocation import Allocator
-from ductopus_ros.core.controller import (
+from ductopus_ros.core.allocation.actuator_allocator import Allocator
+from ductopus_ros.core.control.attitude_controller import (
     MODE_ARMED,
     MODE_FAILSAFE,
     THRUST_ALTITUDE,
@@ -41,9 +40,12 @@ from ductopus_ros.core.controller import (
     Setpoint,
     StateSample,
 )
-from ductopus_ros.core.params import from_flat, load_vehicle, read_parameter_file
-from ductopus_ros.core.simulator import SimConfig, Simulator
-from ductopus_ros.core.slots import EsoSample, SlotManager, SlotManagerParams
+from ductopus_ros.core.offline import metrics as M
+from ductopus_ros.core.offline import scenario as S
+from ductopus_ros.core.payload.slot_manager import EsoSample, SlotManager, SlotManagerParams
+from ductopus_ros.core.sim.sim import SimConfig, Simulator
+from ductopus_ros.core.util import frames as F
+from ductopus_ros.core.util.params import from_flat, load_vehicle, read_parameter_file
 
 RATE_FILTER_HZ = 30.0   # first-order low-pass on quaternion-difference body rates (as mocap_ingest)
 

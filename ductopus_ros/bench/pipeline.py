@@ -4,9 +4,9 @@
 
 This process plays the two pieces of hardware at the ends of the chain, on loopback:
 
-* **Motive**: :class:`core.natnet_server.MotiveServer` streams NatNet 4.1 frames at 120 or 240 Hz,
+* **Motive**: :class:`core.sim.motive_server.MotiveServer` streams NatNet 4.1 frames at 120 or 240 Hz,
   each stamped mid-exposure = the moment it is sent;
-* **the flight board**: :class:`core.board_standin.BoardStandin` receives the bridge's
+* **the flight board**: :class:`core.sim.board_standin.BoardStandin` receives the bridge's
   SET_ACTUATOR_CONTROL_TARGET frames (a thread blocks on its socket and stamps each arrival).
 
 In between run the real executables as separate processes, exactly as in the demo:
@@ -42,9 +42,9 @@ import numpy as np
 
 from ductopus_ros import names as N
 from ductopus_ros.bench import ROOT
-from ductopus_ros.core import frames as F
-from ductopus_ros.core.board_standin import BoardStandin
-from ductopus_ros.core.natnet_server import MotiveServer
+from ductopus_ros.core.sim.board_standin import BoardStandin
+from ductopus_ros.core.sim.motive_server import MotiveServer
+from ductopus_ros.core.util import frames as F
 from ductopus_ros.tools.demo_graph import Graph, GraphOptions, Proc, lib_dir
 
 CHAIN = ("mocap_ingest", "attitude_controller", "actuator_allocator", "mavlink_bridge")

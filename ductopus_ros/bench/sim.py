@@ -21,10 +21,10 @@ import time
 from pathlib import Path
 
 from ductopus_ros.bench import ROOT
-from ductopus_ros.core.allocation import Allocator
-from ductopus_ros.core.controller import AttitudeController, Setpoint
-from ductopus_ros.core.params import VehicleParams
-from ductopus_ros.core.simulator import CoreClosedLoop, InitialParams, SimConfig, Simulator
+from ductopus_ros.core.allocation.actuator_allocator import Allocator
+from ductopus_ros.core.control.attitude_controller import AttitudeController, Setpoint
+from ductopus_ros.core.sim.sim import CoreClosedLoop, InitialParams, SimConfig, Simulator
+from ductopus_ros.core.util.params import VehicleParams
 
 V = VehicleParams()
 HOVER = SimConfig(initial=InitialParams(altitude_m=1.0, hovering=True))

@@ -1,12 +1,13 @@
 """Benchmark of the slot manager's attached-load estimation, ROS-free.
 
-Flies the core closed loop (core.simulator.Simulator + core.controller.AttitudeController +
-core.allocation.Allocator, hovering at 1 m) and feeds every controller step's ESO output to
-core.slots.SlotManager, as the node graph does. For each of the paper's loads (25, 35, 45 g on one
-magnet, 65 g on two adjacent magnets) on every slot: magnetise (undeclared), hand the load to the
-sim, and measure whether the manager attributes it to the right slot, the mass error and the
-detection delay in simulated time; then drop it by switching the magnet off behind the manager's
-back and check that the drop is detected.
+Flies the core closed loop (core.sim.sim.Simulator +
+core.control.attitude_controller.AttitudeController + core.allocation.actuator_allocator.Allocator,
+hovering at 1 m) and feeds every controller step's ESO output to
+core.payload.slot_manager.SlotManager, as the node graph does. For each of the paper's loads
+(25, 35, 45 g on one magnet, 65 g on two adjacent magnets) on every slot: magnetise (undeclared),
+hand the load to the sim, and measure whether the manager attributes it to the right slot,
+the mass error and the detection delay in simulated time; then drop it by switching the
+magnet off behind the manager's back and check that the drop is detected.
 
     python -m ductopus_ros.bench.slots [--gust-torque 0.002] [--quick]
 
@@ -21,12 +22,12 @@ import time
 
 import numpy as np
 
-from ductopus_ros.core import slots as S
-from ductopus_ros.core.allocation import Allocator
-from ductopus_ros.core.controller import AttitudeController, Setpoint
-from ductopus_ros.core.dynamics import GustParams
-from ductopus_ros.core.params import VehicleParams
-from ductopus_ros.core.simulator import CoreClosedLoop, InitialParams, SimConfig, Simulator
+from ductopus_ros.core.allocation.actuator_allocator import Allocator
+from ductopus_ros.core.control.attitude_controller import AttitudeController, Setpoint
+from ductopus_ros.core.payload import slot_manager as S
+from ductopus_ros.core.sim.dynamics import GustParams
+from ductopus_ros.core.sim.sim import CoreClosedLoop, InitialParams, SimConfig, Simulator
+from ductopus_ros.core.util.params import VehicleParams
 
 
 class EsoTap:

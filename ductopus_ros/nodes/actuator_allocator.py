@@ -1,6 +1,6 @@
 """actuator_allocator: control/wrench -> actuators/command (paper Sec. III-E allocation).
 
-Thin wiring around :class:`ductopus_ros.core.allocation.Allocator`:
+Thin wiring around :class:`ductopus_ros.core.allocation.actuator_allocator.Allocator`:
 
 * ``control/eso`` (EsoState) gives the controller's mode: the rotors are commanded only while
   the mode is ARMED or FAILSAFE and that stream is fresh (``mode_timeout_s``). It is *polled*
@@ -29,7 +29,7 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 
 from .. import names, node_util
-from ..core.allocation import AllocationResult, Allocator, AllocatorConfig
+from ..core.allocation.actuator_allocator import AllocationResult, Allocator, AllocatorConfig
 from ..lean_executor import polled
 
 OK, WARN, ERROR = 0, 1, 2

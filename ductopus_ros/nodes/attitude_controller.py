@@ -1,6 +1,6 @@
 """attitude_controller: LADRC (paper Sec. V) / PID attitude control with arming, failsafe, e-stop.
 
-Thin wiring around :class:`ductopus_ros.core.controller.AttitudeController`:
+Thin wiring around :class:`ductopus_ros.core.control.attitude_controller.AttitudeController`:
 
 * ``state`` (AttitudeState) -> a control step at once (ESO correction + output), so the
   pose-to-command latency is compute time, not a wait for the next tick;
@@ -46,8 +46,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
 from .. import names, node_util
-from ..core import params as P
-from ..core.controller import (
+from ..core.control.attitude_controller import (
     MODE_ARMED,
     MODE_EMERGENCY,
     MODE_FAILSAFE,
@@ -59,7 +58,8 @@ from ..core.controller import (
     Setpoint,
     StateSample,
 )
-from ..core.mocap_pipeline import LatencyStats
+from ..core.mocap.mocap_ingest import LatencyStats
+from ..core.util import params as P
 from ..lean_executor import polled
 
 OK, WARN, ERROR = 0, 1, 2

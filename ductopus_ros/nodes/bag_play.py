@@ -32,7 +32,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from ductopus_ros import names
-from ductopus_ros.core import rosbag2 as rb
+from ductopus_ros.core.recording import rosbag2 as rb
 from ductopus_ros.nodes.bag_record import load_qos_overrides, message_class, profile_of
 
 

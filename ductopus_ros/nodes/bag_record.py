@@ -13,7 +13,7 @@ serialized CDR bytes go to the file untouched) with a QoS adapted to its publish
 does: reliable only if every publisher is reliable, transient local only if every publisher is.
 Log time is the receive time, publish time the DDS source timestamp. Ctrl-C (SIGINT) or SIGTERM
 finish the file (summary, indexes) and ``metadata.yaml``; after a ``kill -9``, ``bag_recover``
-rebuilds the bag from the chunks already on disk. The core is :mod:`ductopus_ros.core.rosbag2`.
+rebuilds the bag from the chunks already on disk. The core is :mod:`ductopus_ros.core.recording.rosbag2`.
 """
 from __future__ import annotations
 
@@ -36,8 +36,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
-from ductopus_ros.core import msg_definitions as md
-from ductopus_ros.core import rosbag2 as rb
+from ductopus_ros.core.recording import msg_definitions as md
+from ductopus_ros.core.recording import rosbag2 as rb
 from ductopus_ros.lean_executor import mark_polled
 
 PRESETS = {"none": "none", "fastwrite": "none", "zstd_fast": "zstd", "zstd_small": "zstd",

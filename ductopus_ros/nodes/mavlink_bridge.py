@@ -1,6 +1,6 @@
 """mavlink_bridge: the ROS side of the MAVLink 2 link to the flight board (paper Sec. II).
 
-Thin wiring around :class:`ductopus_ros.core.mavlink_link.MavlinkLink`:
+Thin wiring around :class:`ductopus_ros.core.mavlink.mavlink_bridge.MavlinkLink`:
 
 * ``actuators/command`` (ActuatorCommand) -> one SET_ACTUATOR_CONTROL_TARGET each, sent inside the
   callback (no queue; the subscription keeps only the latest sample).
@@ -32,8 +32,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Joy
 
 from .. import names, node_util
-from ..core import frames
-from ..core.mavlink_link import (
+from ..core.mavlink.mavlink_bridge import (
     SLOT_FAULT,
     BridgeParams,
     MavlinkLink,
@@ -41,7 +40,8 @@ from ..core.mavlink_link import (
     load_signing_key,
     stamp_to_usec,
 )
-from ..core.params import ParameterError
+from ..core.util import frames
+from ..core.util.params import ParameterError
 from ..lean_executor import polled
 
 OK, WARN, ERROR = 0, 1, 2
@@ -105,7 +105,7 @@ class MavlinkBridge(Node):
     def _on_set_parameters(self, changes: list) -> SetParametersResult:
         """Only the RC map and the RC/mocap switches change at run time; the link parameters
         (connection, ids, signing, timeouts, maps shared with the board) need a restart."""
-        from ..core import params as P
+        from ..core.util import params as P
 
         keys = set(P.to_flat(BridgeParams()))
         # array parameters arrive as array.array: give the validator lists

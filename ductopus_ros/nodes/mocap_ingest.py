@@ -1,11 +1,11 @@
 """mocap_ingest: motion-capture poses in, vehicle attitude state (NED/FRD) out.
 
-``source: natnet`` reads OptiTrack Motive directly (core/natnet_client.py: unicast with
+``source: natnet`` reads OptiTrack Motive directly (core/mocap/natnet_client.py: unicast with
 keep-alive, or multicast) on a dedicated receive thread that decodes, runs the pipeline and
 publishes straight away (no executor hop on the per-packet path); it also republishes the pose
 on ``mocap/pose`` (ENU/FLU) for the MAVLink bridge. ``source: topic`` reads a PoseStamped from any
 ROS mocap driver (sensor-data QoS: matches best-effort and reliable publishers). Either way
-core/mocap_pipeline.py does conversion, Euler angles, filtered body rates and the health checks;
+core/mocap/mocap_ingest.py does conversion, Euler angles, filtered body rates and the health checks;
 ``state`` goes out per sample, and a stale state when the stream stops. /diagnostics reports
 rate, drops and latency percentiles. A bad packet is counted, never fatal.
 """
@@ -25,9 +25,7 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 
 from .. import names
-from ..core import frames as F
-from ..core import params as P
-from ..core.mocap_pipeline import (
+from ..core.mocap.mocap_ingest import (
     ClockMapper,
     LatencyStats,
     MocapIngestParams,
@@ -36,7 +34,9 @@ from ..core.mocap_pipeline import (
     VehicleState,
     motive_to_ned,
 )
-from ..core.natnet_client import NatNetClient, NatNetClientConfig, ReceivedFrame
+from ..core.mocap.natnet_client import NatNetClient, NatNetClientConfig, ReceivedFrame
+from ..core.util import frames as F
+from ..core.util import params as P
 from ..node_util import declare_dataclass, diagnostic_status, publish_diagnostics, read_dataclass, run
 
 MAX_MOTIVE_LATENCY_S = 1.0     # exposure -> transmit beyond this: the stamps are not trusted

@@ -1,16 +1,16 @@
 """sim: the physics stand-in for the vehicle, its payloads, the OptiTrack system and the flight board.
 
-Thin wiring around :class:`ductopus_ros.core.simulator.Simulator` (all physics lives in core/).
+Thin wiring around :class:`ductopus_ros.core.sim.sim.Simulator` (all physics lives in core/).
 The same attitude_controller / actuator_allocator / slot_manager run against it unchanged:
 
 * mocap: emulated frames (rate, latency, noise, dropouts, tracking loss) go out on `mocap/pose`
   (ENU PoseStamped, frame `world`, sensor QoS, stamped with the capture time, nothing while
   tracking is lost — as a ROS mocap driver behaves) and, with ``natnet.enabled``, as NatNet
-  frames from an emulated Motive (core/natnet_server.py) on loopback;
+  frames from an emulated Motive (core/sim/motive_server.py) on loopback;
 * board: ``board.mode: ros`` consumes `actuators/command` and `slots/magnets`, publishes
   `board/status` (with the magnet duties it applies, so a restarted slot manager can adopt
   them) and stops the rotors when commands stop for ``board.watchdog_timeout_s`` (magnets
-  untouched); ``board.mode: mavlink`` is the flight board over MAVLink (core/board_standin.py);
+  untouched); ``board.mode: mavlink`` is the flight board over MAVLink (core/sim/board_standin.py);
 * truth: `sim/true_state` (and `state` with ``publish_state``), `sim/loads` (latched);
 * time: real-time pacing with ``real_time_factor``, or ``lockstep`` (advance one control period
   when the command for the previous one arrived); `/clock` with ``clock.publish``;
@@ -56,12 +56,12 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from .. import names
-from ..core import attachment as A
-from ..core import frames as F
-from ..core import params as P
-from ..core.mocap_emulator import MocapFrame
-from ..core.payloads import MAGNETISED_DUTY
-from ..core.simulator import ActuatorDemand, SimConfig, SimNodeParams, Simulator
+from ..core.payload import attachment as A
+from ..core.sim.mocap_emulator import MocapFrame
+from ..core.sim.payloads import MAGNETISED_DUTY
+from ..core.sim.sim import ActuatorDemand, SimConfig, SimNodeParams, Simulator
+from ..core.util import frames as F
+from ..core.util import params as P
 from ..node_util import (
     declare_dataclass,
     declare_vehicle,
@@ -128,7 +128,7 @@ class SimNode(Node):
         self.lockstep_superseded = 0
         self.pacing_resets = 0
         # how late the real-time thread woke for its deadlines (s): a late sim is late hardware
-        from ..core.mocap_pipeline import LatencyStats
+        from ..core.mocap.mocap_ingest import LatencyStats
         self.wake_late = LatencyStats(4096)
         self.wake_late_max_s = 0.0
         self.wake_late_over_10ms = 0
@@ -196,7 +196,7 @@ class SimNode(Node):
         return Simulator(self.vehicle, self.cfg, command_timeout_s=timeout)
 
     def _make_board(self) -> Any:
-        from ..core.board_standin import BoardStandin
+        from ..core.sim.board_standin import BoardStandin
 
         b = self.p.board
         key = None
@@ -211,7 +211,7 @@ class SimNode(Node):
         return board
 
     def _make_natnet(self) -> Any:
-        from ..core.natnet_server import MotiveServer
+        from ..core.sim.motive_server import MotiveServer
 
         n = self.p.natnet
         if tuple(n.version[:2]) not in ((3, 0), (3, 1), (4, 0), (4, 1)):

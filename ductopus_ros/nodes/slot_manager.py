@@ -1,6 +1,6 @@
 """slot_manager: the eight electromagnet payload slots (paper Sec. IV), safe by construction.
 
-Thin wiring around :class:`ductopus_ros.core.slots.SlotManager`:
+Thin wiring around :class:`ductopus_ros.core.payload.slot_manager.SlotManager`:
 
 * services ``slots/set`` (SetSlot) and ``slots/release_all`` (Trigger), answered with reasons;
 * ``slots/state`` (SlotArray, latched) on every change and at ``state_rate_hz``;
@@ -26,7 +26,7 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from .. import names, node_util
-from ..core import slots as S
+from ..core.payload import slot_manager as S
 
 
 class SlotManagerNode(Node):

@@ -1,6 +1,6 @@
 """teleop: pilot input (sensor_msgs/Joy) -> control/setpoint, arm and kill switches (paper Sec. VI-B).
 
-Thin wiring around :class:`ductopus_ros.core.teleop.Teleop`: Joy in (any ROS joystick driver on
+Thin wiring around :class:`ductopus_ros.core.control.teleop.Teleop`: Joy in (any ROS joystick driver on
 ``joy``, or the board's RC receiver by remapping ``joy:=rc/joy``), vehicle state in (yaw follow and
 altitude capture), AttitudeSetpoint out at a fixed rate, ``control/arm`` / ``control/emergency_stop``
 called on switch edges, and a latched lost-pilot flag plus /diagnostics when the Joy stream stops.
@@ -17,7 +17,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool, Trigger
 
 from .. import names, node_util
-from ..core.teleop import Action, PilotState, Teleop, TeleopOutput, TeleopParams, VehicleFeedback
+from ..core.control.teleop import Action, PilotState, Teleop, TeleopOutput, TeleopParams, VehicleFeedback
 
 OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 SERVICE_WAIT_S = 1.0       # an arm/kill request waits this long for its service to appear

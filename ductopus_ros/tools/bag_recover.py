@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from ductopus_ros.core import rosbag2 as rb
+from ductopus_ros.core.recording import rosbag2 as rb
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from .. import names as N
-from ..core.params import default_config_dir
+from ..core.util.params import default_config_dir
 
 ROOT = Path(__file__).resolve().parents[2]
 #: nodes that model the vehicle and take config/ductopus.yaml (as the launch files give it)

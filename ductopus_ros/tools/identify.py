@@ -15,7 +15,7 @@ Inputs (one or more, concatenated in time order of each file):
       force_x_n, force_y_n, force_z_n, torque_x_n_m, torque_y_n_m, torque_z_n_m
 
 Outputs: the parameter file (``--out``, the form of config/ductopus.yaml: the prior file's values
-with the identified ones replaced; it is loaded back with core.params.load_vehicle before the tool
+with the identified ones replaced; it is loaded back with core.util.params.load_vehicle before the tool
 reports success), fit plots (``--plots``: data vs model, residuals, outliers marked) and a JSON
 report next to the parameter file. Exit status 0 on success, 2 when the log is refused (each
 reason printed), 1 on a usage or I/O error.
@@ -34,10 +34,16 @@ from typing import Sequence
 import numpy as np
 
 from .. import names
-from ..core import bench_data
-from ..core.bench_data import BenchConfig, BenchLog
-from ..core.identify import BadLogError, IdentifyOptions, IdentifyResult, identify, parameter_file_text
-from ..core.params import ParameterError, default_config_dir, load_vehicle
+from ..core.offline import rig_data
+from ..core.offline.identify import (
+    BadLogError,
+    IdentifyOptions,
+    IdentifyResult,
+    identify,
+    parameter_file_text,
+)
+from ..core.offline.rig_data import RigConfig, RigLog
+from ..core.util.params import ParameterError, default_config_dir, load_vehicle
 
 COMMAND_TOPIC = names.ACTUATORS       # ductopus_interfaces/ActuatorCommand
 WRENCH_TOPIC = names.BENCH_WRENCH     # geometry_msgs/WrenchStamped of the F/T sensor
@@ -49,29 +55,29 @@ class InputError(RuntimeError):
 
 # --- reading --------------------------------------------------------------------------------------
 
-def read_csv(path: Path) -> BenchLog:
+def read_csv(path: Path) -> RigLog:
     with open(path, newline="") as fh:
         lines = [ln for ln in fh if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
-        return BenchLog(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 4)), np.zeros(0),
+        return RigLog(np.zeros(0), np.zeros((0, 2)), np.zeros((0, 4)), np.zeros(0),
                         np.zeros((0, 3)), np.zeros((0, 3)))
     reader = csv.reader(lines)
     header = [h.strip() for h in next(reader)]
-    missing = [c for c in bench_data.CSV_COLUMNS if c not in header]
+    missing = [c for c in rig_data.CSV_COLUMNS if c not in header]
     if missing:
         raise InputError(f"{path}: missing CSV columns {missing}; expected a header with "
-                         f"{', '.join(bench_data.CSV_COLUMNS)}")
-    col = [header.index(c) for c in bench_data.CSV_COLUMNS]
+                         f"{', '.join(rig_data.CSV_COLUMNS)}")
+    col = [header.index(c) for c in rig_data.CSV_COLUMNS]
     rows = []
     for lineno, row in enumerate(reader, start=2):
         try:
             rows.append([float(row[i]) if row[i].strip() else float("nan") for i in col])
         except (ValueError, IndexError) as exc:
             raise InputError(f"{path}: data row {lineno}: {exc}; expected "
-                             f"{len(bench_data.CSV_COLUMNS)} numeric columns") from exc
-    a = np.array(rows, dtype=float).reshape(-1, len(bench_data.CSV_COLUMNS))
+                             f"{len(rig_data.CSV_COLUMNS)} numeric columns") from exc
+    a = np.array(rows, dtype=float).reshape(-1, len(rig_data.CSV_COLUMNS))
     t = a[:, 0]
-    return BenchLog(t.copy(), a[:, 1:3], a[:, 3:7], t.copy(), a[:, 7:10], a[:, 10:13])
+    return RigLog(t.copy(), a[:, 1:3], a[:, 3:7], t.copy(), a[:, 7:10], a[:, 10:13])
 
 
 def _mcap_files(path: Path) -> list[Path]:
@@ -92,7 +98,7 @@ def _stamp_s(msg, log_time_ns: int, time_source: str) -> float:
 
 
 def read_bag(path: Path, command_topic: str, wrench_topic: str,
-             time_source: str = "log") -> BenchLog:
+             time_source: str = "log") -> RigLog:
     """ActuatorCommand and WrenchStamped messages from a bag, decoded with mcap_ros2 (the schema
     in the file: no ROS install needed)."""
     from mcap.reader import make_reader
@@ -136,11 +142,11 @@ def read_bag(path: Path, command_topic: str, wrench_topic: str,
 
     def arr(x, width):
         return np.array(x, dtype=float).reshape(-1, width) if width else np.array(x, dtype=float)
-    return BenchLog(arr(cmd_t, 0), arr(cmd_w, 2), arr(cmd_d, 4), arr(ft_t, 0), arr(force, 3),
+    return RigLog(arr(cmd_t, 0), arr(cmd_w, 2), arr(cmd_d, 4), arr(ft_t, 0), arr(force, 3),
                     arr(torque, 3))
 
 
-def read_log(path: Path, command_topic: str, wrench_topic: str, time_source: str) -> BenchLog:
+def read_log(path: Path, command_topic: str, wrench_topic: str, time_source: str) -> RigLog:
     if not path.exists():
         raise InputError(f"{path}: no such file or directory")
     if path.is_file() and path.suffix.lower() == ".csv":
@@ -148,12 +154,12 @@ def read_log(path: Path, command_topic: str, wrench_topic: str, time_source: str
     return read_bag(path, command_topic, wrench_topic, time_source)
 
 
-def concatenate(logs: Sequence[BenchLog]) -> BenchLog:
+def concatenate(logs: Sequence[RigLog]) -> RigLog:
     """Several sessions into one; each later log is shifted to start after the previous one so
     that the settle windows and the zero-order hold never bridge two files."""
     if len(logs) == 1:
         return logs[0]
-    parts: list[BenchLog] = []
+    parts: list[RigLog] = []
     offset = 0.0
     for lg in logs:
         lg = lg.copy()
@@ -164,12 +170,12 @@ def concatenate(logs: Sequence[BenchLog]) -> BenchLog:
             lg.ft_t_s += shift
             offset = float(np.nanmax(np.concatenate([lg.cmd_t_s, lg.ft_t_s]))) + 10.0
         parts.append(lg)
-    return BenchLog(*(np.concatenate([getattr(p, n) for p in parts]) for n in (
+    return RigLog(*(np.concatenate([getattr(p, n) for p in parts]) for n in (
         "cmd_t_s", "cmd_rotor_speed", "cmd_vane", "ft_t_s", "force_n", "torque_n_m")))
 
 
-def rescale(log: BenchLog, speed: float, vane: float, force: float, torque: float) -> BenchLog:
-    return BenchLog(log.cmd_t_s, log.cmd_rotor_speed * speed, log.cmd_vane * vane, log.ft_t_s,
+def rescale(log: RigLog, speed: float, vane: float, force: float, torque: float) -> RigLog:
+    return RigLog(log.cmd_t_s, log.cmd_rotor_speed * speed, log.cmd_vane * vane, log.ft_t_s,
                     log.force_n * force, log.torque_n_m * torque)
 
 
@@ -299,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="identify", description=__doc__.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="CSV columns: " + ", ".join(bench_data.CSV_COLUMNS))
+        epilog="CSV columns: " + ", ".join(rig_data.CSV_COLUMNS))
     ap.add_argument("logs", nargs="*", type=Path, help="bag directories, .mcap or .csv files")
     ap.add_argument("-o", "--out", type=Path, default=Path("identified.yaml"),
                     help="parameter file to write (default identified.yaml)")
@@ -343,16 +349,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def monte_carlo(prior, runs: int, noise_scale: float, opts: IdentifyOptions) -> int:
     """Recovery errors over many synthetic sessions (a benchmark, not a test)."""
-    from ..core.identify import recovery_errors
+    from ..core.offline.identify import recovery_errors
 
-    base = BenchConfig()
+    base = RigConfig()
     errors: dict[str, list[float]] = {}
     sim_s, fit_s = [], []
     for seed in range(1, runs + 1):
         cfg = replace(base, seed=seed, force_noise_n=base.force_noise_n * noise_scale,
                       torque_noise_n_m=base.torque_noise_n_m * noise_scale)
         t0 = time.perf_counter()
-        log = bench_data.simulate(prior, cfg)
+        log = rig_data.simulate(prior, cfg)
         t1 = time.perf_counter()
         result = identify(log, prior, opts)
         fit_s.append(time.perf_counter() - t1)
@@ -384,12 +390,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     prior_src = str(prior_path) if prior_path else "built-in defaults"
     if args.make_synthetic is not None:
-        log = bench_data.simulate(prior, BenchConfig(seed=args.seed))
+        log = rig_data.simulate(prior, RigConfig(seed=args.seed))
         if args.csv:
-            bench_data.write_csv(log, args.make_synthetic,
+            rig_data.write_csv(log, args.make_synthetic,
                                  comment=f"synthetic bench session from {prior_src}")
         else:
-            bench_data.write_bag(log, args.make_synthetic, args.command_topic, args.wrench_topic)
+            rig_data.write_bag(log, args.make_synthetic, args.command_topic, args.wrench_topic)
         print(f"[identify] wrote a synthetic bench session to {args.make_synthetic} "
               f"({log.cmd_t_s.size} commands, {log.ft_t_s.size} F/T samples, true values from "
               f"{prior_src})")
@@ -404,7 +410,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                mount_offset_m=args.mount_offset_m,
                                outlier_threshold=args.outlier_threshold,
                                confidence=args.confidence)
-        from ..core.params import from_flat, to_flat
+        from ..core.util.params import from_flat, to_flat
         opts = from_flat(IdentifyOptions, to_flat(opts))
         logs = [read_log(p, args.command_topic, args.wrench_topic, args.time_source)
                 for p in args.logs]

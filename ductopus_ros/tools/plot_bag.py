@@ -36,7 +36,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from ductopus_ros import names
-from ductopus_ros.core import rosbag2 as rb
+from ductopus_ros.core.recording import rosbag2 as rb
 
 STATE, SETPOINT, ESO = names.STATE, names.SETPOINT, names.ESO
 ACTUATORS, SLOT_STATE, SIM_LOADS = names.ACTUATORS, names.SLOT_STATE, names.SIM_LOADS

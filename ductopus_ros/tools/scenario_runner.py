@@ -14,7 +14,7 @@ the pilot with the remote and as the person handing loads (paper Sec. VI-B):
   says ``suggested``), ``sim/attach_load``, ``slots/release_all``;
 - records ``state`` (or ``sim/true_state`` when the sim publishes the truth), ``actuators/command``,
   ``slots/state``, ``sim/loads`` and ``control/eso`` and computes the metrics of
-  :mod:`ductopus_ros.core.metrics` (per stage and axis tracking error, per attach deviation,
+  :mod:`ductopus_ros.core.offline.metrics` (per stage and axis tracking error, per attach deviation,
   recovery, vane authority, estimated vs true mass).
 
 Progress is printed per step and stage; the results table at the end. Exit status: 0 when the
@@ -35,9 +35,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..core import metrics as M
-from ..core import scenario as S
-from ..core.params import ParameterError, default_config_dir, load_vehicle
+from ..core.offline import metrics as M
+from ..core.offline import scenario as S
+from ..core.util.params import ParameterError, default_config_dir, load_vehicle
 
 SLOT_COUNT = 8
 

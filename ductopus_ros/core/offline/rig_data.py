@@ -1,10 +1,10 @@
-"""Synthetic test-bench logs: the paper's parameter-identification bench (Sec. VI-A), simulated.
+"""Synthetic test-rig logs: the paper's parameter-identification rig (Sec. VI-A), simulated.
 
 The prototype is fixed upside-down on a six-axis force/torque sensor (the paper: Robotiq FT300)
-and driven by commanded rotor speeds and vane angles. This module produces what that bench
-would log, from the project's own plant model (:func:`core.actuator_model.wrench_from_actuators`,
-the same one the simulator and the allocator use), so the identification can be checked
-against known true coefficients:
+and driven by commanded rotor speeds and vane angles. This module produces what that rig
+would log, from the project's own plant model
+(:func:`core.allocation.actuator_model.wrench_from_actuators`, the same one the simulator and the
+allocator use), so the identification can be checked against known true coefficients:
 
 * a command schedule: Test 1 holds both rotors at ``test1_speed_rad_s`` and deflects one vane
   pair at a time (1/3 for roll, 2/4 for pitch, ddelta = -delta_1 = delta_3) in a staircase to the
@@ -28,9 +28,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .actuator_model import wrench_from_actuators
-from .frames import quat_from_euler_zyx, quat_to_rotmat
-from .params import VehicleParams, spec
+from ..allocation.actuator_model import wrench_from_actuators
+from ..util.frames import quat_from_euler_zyx, quat_to_rotmat
+from ..util.params import VehicleParams, spec
 
 #: CSV columns, one row per F/T sample with the command in effect at that time.
 CSV_COLUMNS = ("t_s", "rotor_speed_1_rad_s", "rotor_speed_2_rad_s", "vane_1", "vane_2",
@@ -39,8 +39,8 @@ CSV_COLUMNS = ("t_s", "rotor_speed_1_rad_s", "rotor_speed_2_rad_s", "vane_1", "v
 
 
 @dataclass(frozen=True)
-class BenchConfig:
-    """How the synthetic bench session is run and how the sensor misbehaves."""
+class RigConfig:
+    """How the synthetic rig session is run and how the sensor misbehaves."""
 
     sensor_rate_hz: float = spec(100.0, "Hz", "F/T sample rate (FT300: 100 Hz)", lo=1.0)
     command_rate_hz: float = spec(50.0, "Hz", "ActuatorCommand rate", lo=1.0)
@@ -74,8 +74,8 @@ class BenchConfig:
 
 
 @dataclass
-class BenchLog:
-    """A bench session: the command stream and the F/T stream (sensor frame)."""
+class RigLog:
+    """A rig session: the command stream and the F/T stream (sensor frame)."""
 
     cmd_t_s: np.ndarray          # (Nc,)
     cmd_rotor_speed: np.ndarray  # (Nc, 2) rad/s, commanded
@@ -84,13 +84,13 @@ class BenchLog:
     force_n: np.ndarray          # (Ns, 3) sensor frame
     torque_n_m: np.ndarray       # (Ns, 3) sensor frame
 
-    def copy(self) -> "BenchLog":
-        return BenchLog(*(np.array(a, dtype=float, copy=True) for a in (
+    def copy(self) -> "RigLog":
+        return RigLog(*(np.array(a, dtype=float, copy=True) for a in (
             self.cmd_t_s, self.cmd_rotor_speed, self.cmd_vane, self.ft_t_s, self.force_n,
             self.torque_n_m)))
 
 
-def schedule(vehicle: VehicleParams, cfg: BenchConfig,
+def schedule(vehicle: VehicleParams, cfg: RigConfig,
              tests: Sequence[int] = (1, 2)) -> list[tuple[float, tuple[float, float],
                                                            tuple[float, float, float, float]]]:
     """The step schedule: (duration s, rotor speeds, vane angles) per step."""
@@ -126,9 +126,9 @@ def mount_rotation(mount_rpy_deg: Sequence[float]) -> np.ndarray:
     return quat_to_rotmat(quat_from_euler_zyx(float(r), float(p), float(y)))
 
 
-def simulate(vehicle: VehicleParams, cfg: BenchConfig = BenchConfig(),
-             tests: Sequence[int] = (1, 2)) -> BenchLog:
-    """Run the bench session through the plant model and the sensor model."""
+def simulate(vehicle: VehicleParams, cfg: RigConfig = RigConfig(),
+             tests: Sequence[int] = (1, 2)) -> RigLog:
+    """Run the rig session through the plant model and the sensor model."""
     rng = np.random.default_rng(cfg.seed)
     steps = schedule(vehicle, cfg, tests)
     t_end = sum(s[0] for s in steps)
@@ -172,12 +172,12 @@ def simulate(vehicle: VehicleParams, cfg: BenchConfig = BenchConfig(),
     torque += np.asarray(cfg.torque_bias_n_m) + np.outer(ft_t, drift[3:])
     force += cfg.force_noise_n * rng.standard_normal(force.shape)
     torque += cfg.torque_noise_n_m * rng.standard_normal(torque.shape)
-    return BenchLog(cmd_t, cmd_w, cmd_d, ft_t, force, torque)
+    return RigLog(cmd_t, cmd_w, cmd_d, ft_t, force, torque)
 
 
 def with_true_coefficients(vehicle: VehicleParams, c_tz: Sequence[float], c_mz: Sequence[float],
                            c_m_delta: float, deflection_max: float) -> VehicleParams:
-    """A vehicle whose bench would measure these coefficients (for tests against a truth)."""
+    """A vehicle whose rig would measure these coefficients (for tests against a truth)."""
     rotor = replace(vehicle.rotor, c_tz=tuple(c_tz), c_mz=tuple(c_mz))
     vane = replace(vehicle.vane, c_m_delta=c_m_delta, deflection_max=deflection_max)
     return replace(vehicle, rotor=rotor, vane=vane)
@@ -185,7 +185,7 @@ def with_true_coefficients(vehicle: VehicleParams, c_tz: Sequence[float], c_mz: 
 
 # --- storage ---------------------------------------------------------------------------------
 
-def aligned_rows(log: BenchLog) -> np.ndarray:
+def aligned_rows(log: RigLog) -> np.ndarray:
     """One row per F/T sample (CSV_COLUMNS order) with the command in effect (zero-order hold);
     samples before the first command are left out."""
     idx = np.searchsorted(log.cmd_t_s, log.ft_t_s, side="right") - 1
@@ -195,7 +195,7 @@ def aligned_rows(log: BenchLog) -> np.ndarray:
                             log.force_n[keep], log.torque_n_m[keep]])
 
 
-def write_csv(log: BenchLog, path: str | Path, comment: str = "") -> Path:
+def write_csv(log: RigLog, path: str | Path, comment: str = "") -> Path:
     """Write the CSV form: a header line of CSV_COLUMNS, optional leading ``#`` comment lines."""
     path = Path(path)
     with open(path, "w", newline="") as fh:
@@ -208,17 +208,17 @@ def write_csv(log: BenchLog, path: str | Path, comment: str = "") -> Path:
     return path
 
 
-def write_bag(log: BenchLog, bag_dir: str | Path, command_topic: str, wrench_topic: str,
+def write_bag(log: RigLog, bag_dir: str | Path, command_topic: str, wrench_topic: str,
               frame_id: str = "ft_sensor", t0_ns: int = 1_700_000_000_000_000_000) -> Path:
     """Write a rosbag2 bag (MCAP) with ActuatorCommand and geometry_msgs/WrenchStamped messages.
 
     CDR encoding with the ``rosbags`` type store (no ROS needed); the bag container with
-    :mod:`core.rosbag2`; the ActuatorCommand definition from the installed interface files.
+    :mod:`core.recording.rosbag2`; the ActuatorCommand definition from the installed interface files.
     """
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    from .msg_definitions import concatenated_definition, split_concatenated
-    from .rosbag2 import BagWriter, TopicInfo
+    from ..recording.msg_definitions import concatenated_definition, split_concatenated
+    from ..recording.rosbag2 import BagWriter, TopicInfo
 
     ac_type, ws_type = "ductopus_interfaces/msg/ActuatorCommand", "geometry_msgs/msg/WrenchStamped"
     ac_def = concatenated_definition(ac_type)

@@ -9,7 +9,7 @@ directly, without the sim. What it does is what the real firmware must do (docs/
 * HEARTBEAT at 1 Hz (MAV_TYPE_COAXIAL, armed flag in base_mode); SYS_STATUS (battery), ATTITUDE,
   SERVO_OUTPUT_RAW (rotors on 1-2, vanes on 3-6, magnets on their channels) at fixed rates.
 * SET_ACTUATOR_CONTROL_TARGET addressed to it (and to the configured actuator group) is applied at
-  once through :class:`~ductopus_ros.core.mavlink_maps.ActuatorMap`; rotors spin only while armed.
+  once through :class:`~ductopus_ros.core.mavlink.maps.ActuatorMap`; rotors spin only while armed.
 * Watchdog: armed and no actuator target for ``watchdog_timeout_s`` -> rotors to zero, vanes
   neutral, disarmed (re-arming needs a new COMPONENT_ARM_DISARM), STATUSTEXT warning.
 * COMMAND_LONG DO_SET_SERVO / DO_SET_RELAY on a magnet channel -> magnet duty, ACK ACCEPTED
@@ -35,8 +35,15 @@ import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
-from .mavlink_link import FORCE_DISARM_MAGIC, FRAME_BAD, FRAME_SIGNATURE, classify_frame, drain, sequence_gap  # noqa: E402
-from .mavlink_maps import UINT16_MAX, MavlinkMaps  # noqa: E402
+from ..mavlink.maps import UINT16_MAX, MavlinkMaps  # noqa: E402
+from ..mavlink.mavlink_bridge import (  # noqa: E402
+    FORCE_DISARM_MAGIC,
+    FRAME_BAD,
+    FRAME_SIGNATURE,
+    classify_frame,
+    drain,
+    sequence_gap,
+)
 
 
 @dataclass(frozen=True)

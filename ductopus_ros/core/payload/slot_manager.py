@@ -1,7 +1,7 @@
 """Electromagnet payload slot manager of paper Sec. IV, without ROS.
 
 What it decides, for eight slots (numbered 1..8 counter-clockwise seen from above, slot 1 at the
-nose, geometry and hold physics from :mod:`ductopus_ros.core.attachment`):
+nose, geometry and hold physics from :mod:`ductopus_ros.core.payload.attachment`):
 
 * **Requests** (:meth:`SlotManager.request`, :meth:`SlotManager.release_all`): magnetise or
   release a slot, optionally with a declared load mass and an adjacent ``paired_slot`` sharing the
@@ -43,6 +43,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from ..util.params import ParameterError, VehicleParams, spec
 from .attachment import (
     SlotError,
     are_adjacent,
@@ -52,7 +53,6 @@ from .attachment import (
     slot_azimuth_rad,
     unilateral_capacity_kg,
 )
-from .params import ParameterError, VehicleParams, spec
 
 MAX_SLOTS = 8          # the interfaces carry eight slots (MagnetCommand.duty is float32[8])
 ON_THRESHOLD = 0.01    # a reported or commanded duty above this is a magnet switched on

@@ -15,7 +15,7 @@ import random
 from collections import deque
 from dataclasses import dataclass
 
-from .params import spec
+from ..util.params import spec
 
 
 @dataclass(frozen=True)

@@ -26,12 +26,12 @@ from typing import Sequence
 
 import numpy as np
 
-from . import actuator_model as AM
-from . import frames as F
-from .attachment import SlotError, check_slots, load_position_frd
+from ..allocation import actuator_model as AM
+from ..payload.attachment import SlotError, check_slots, load_position_frd
+from ..util import frames as F
+from ..util.params import VehicleParams, spec
 from .dynamics import GroundParams, GustParams, Gusts, PhysicsParams, RigidBody
 from .mocap_emulator import MocapEmulator, MocapFrame, MocapParams
-from .params import VehicleParams, spec
 from .payloads import AttachResult, DropEvent, Load, Payloads
 
 
@@ -97,7 +97,7 @@ class BoardParams:
 
     mode: str = spec("ros", "", "ros: consume actuators/command + slots/magnets and publish "
                      "board/status; mavlink: act as the flight board over MAVLink "
-                     "(core/board_standin.py) for mavlink_bridge", choices=("ros", "mavlink"))
+                     "(core/sim/board_standin.py) for mavlink_bridge", choices=("ros", "mavlink"))
     connection: str = spec("udpin:127.0.0.1:14560", "", "pymavlink connection string of the "
                            "board side (mavlink mode)")
     system_id: int = spec(1, "", "MAVLink system id of the board (mavlink mode)", lo=1, hi=255)
@@ -111,7 +111,7 @@ class BoardParams:
 
 @dataclass(frozen=True)
 class NatNetParams:
-    """Stream the emulated mocap as OptiTrack Motive does (core/natnet_server.py)."""
+    """Stream the emulated mocap as OptiTrack Motive does (core/sim/motive_server.py)."""
 
     enabled: bool = spec(False, "", "serve NatNet on UDP (loopback by default)")
     bind_address: str = spec("127.0.0.1", "", "local address of the command and data sockets")
@@ -579,7 +579,7 @@ class CoreClosedLoop:
         self._armed_once = False
 
     def _sample(self, frame: MocapFrame, now_s: float):
-        from .controller import StateSample
+        from ..control.attitude_controller import StateSample
 
         prev = self._prev_frame
         self._prev_frame = frame
@@ -595,7 +595,7 @@ class CoreClosedLoop:
                            frame.tracking_valid, age_s=now_s - frame.capture_time_s)
 
     def _truth_sample(self):
-        from .controller import StateSample
+        from ..control.attitude_controller import StateSample
 
         st = self.sim.true_state()
         return StateSample(st.time_s, st.roll, st.pitch, st.yaw, tuple(st.body_rate_frd),

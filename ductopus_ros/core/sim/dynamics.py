@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .params import spec
+from ..util.params import spec
 
 #: Index of each state in :attr:`RigidBody.s`.
 PX, PY, PZ, VX, VY, VZ, QW, QX, QY, QZ, WP, WQ, WR = range(13)

@@ -17,9 +17,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..util.params import ParameterError, spec
 from .eso import ExtendedStateObserver
 from .ladrc import check_bandwidths
-from .params import ParameterError, spec
 
 
 @dataclass(frozen=True)

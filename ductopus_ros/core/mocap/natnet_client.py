@@ -16,7 +16,7 @@ Sequence (NatNet protocol description):
    * **multicast**: on a data socket bound to ``group:data_port`` that joined the group on
      ``local_interface``.
 4. ECHO_REQUEST every ``echo_period_s`` (unicast and multicast) feeds the clock mapping
-   (:class:`ductopus_ros.core.mocap_pipeline.ClockMapper`).
+   (:class:`ductopus_ros.core.mocap.mocap_ingest.ClockMapper`).
 
 :meth:`NatNetClient.poll` waits on both sockets, decodes, counts, and returns the frames; a bad
 datagram is counted by error type and dropped, it never raises.

@@ -381,10 +381,10 @@ def load_vehicle(path: str | Path | None = None, node_name: str = "/**") -> Vehi
 def default_config_dir() -> Path | None:
     """The package's config/ directory: the source tree's, or the install's share/ductopus_ros."""
     here = Path(__file__).resolve()
-    candidates = [here.parents[2] / "config"]
-    # install/<pkg>/lib/python3.X/site-packages/ductopus_ros/core/params.py -> install/<pkg>/share
-    if len(here.parents) > 6:
-        candidates.append(here.parents[5] / "share" / "ductopus_ros" / "config")
+    candidates = [here.parents[3] / "config"]
+    # install/<pkg>/lib/python3.X/site-packages/ductopus_ros/core/util/params.py -> install/<pkg>/share
+    if len(here.parents) > 7:
+        candidates.append(here.parents[6] / "share" / "ductopus_ros" / "config")
     for c in candidates:
         if (c / "ductopus.yaml").is_file():
             return c

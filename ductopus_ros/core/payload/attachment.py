@@ -20,7 +20,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .params import MagnetParams, SlotParams, VaneParams
+from ..util.params import MagnetParams, SlotParams, VaneParams
 
 
 class SlotError(ValueError):

@@ -23,9 +23,9 @@ from typing import Sequence
 
 import numpy as np
 
-from . import attachment as A
+from ..payload import attachment as A
+from ..util.params import VehicleParams
 from .dynamics import inertia_matrix
-from .params import VehicleParams
 
 #: Effective duty below which a slot counts as not magnetised.
 MAGNETISED_DUTY = 0.01

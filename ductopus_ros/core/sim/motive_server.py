@@ -1,6 +1,6 @@
 """A Motive emulator: the NatNet server side, on real UDP sockets, for the simulator and tests.
 
-It does on the wire what OptiTrack Motive does (NatNet protocol description; see core/natnet.py):
+It does on the wire what OptiTrack Motive does (NatNet protocol description; see core/mocap/natnet.py):
 
 * a **command socket** (Motive's port 1510) answers CONNECT and DISCOVERY with SERVER_INFO,
   REQUEST_MODEL_DEF with MODEL_DEF, ECHO_REQUEST with ECHO_RESPONSE (the client's stamp plus this
@@ -29,7 +29,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
-from . import natnet as N
+from ..mocap import natnet as N
 
 #: Marker layout of the emulated rigid body (body frame of the rigid body in Motive, m):
 #: four markers on the duct rim, asymmetric so a real Motive could solve it.

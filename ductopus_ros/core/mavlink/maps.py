@@ -1,7 +1,8 @@
 """Normalisation maps between our SI actuator values and the flight board's MAVLink commands.
 
-Everything the bridge (``core/mavlink_link.py``) and the board stand-in (``core/board_standin.py``)
-must agree on lives here, once, as frozen dataclasses of ROS parameters (``maps.*`` in
+Everything the bridge (``core/mavlink/mavlink_bridge.py``) and the board stand-in
+(``core/sim/board_standin.py``) must agree on lives here, once, as frozen dataclasses of
+ROS parameters (``maps.*`` in
 ``config/mavlink_bridge.yaml``). The real STM32 firmware must implement the same maps
 (docs/real-vehicle.md, "what the flight-board firmware must implement").
 
@@ -51,7 +52,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .params import ParameterError, spec
+from ..util.params import ParameterError, spec
 
 #: MAVLink's "channel not used" marker in RC_CHANNELS / SERVO_OUTPUT_RAW.
 UINT16_MAX = 65535

@@ -5,7 +5,7 @@ A bag is a directory ``<name>/`` holding ``<name>_0.mcap`` (``_1``, ... after sp
 ``rosbag2_storage_mcap``):
 
 * MCAP header profile ``ros2``; one schema per type, named ``pkg/msg/Type``, encoding ``ros2msg``,
-  data = the concatenated .msg definition (:mod:`ductopus_ros.core.msg_definitions`);
+  data = the concatenated .msg definition (:mod:`ductopus_ros.core.recording.msg_definitions`);
 * one channel per topic, message encoding ``cdr``, metadata ``offered_qos_profiles`` (the
   publishers' QoS as a YAML sequence with policy names, Jazzy's form) and ``topic_type_hash``;
 * messages with log time = receive time (ns since the epoch) and publish time when known;
@@ -34,7 +34,7 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 import yaml
 from mcap.writer import CompressionType, IndexType, Writer
 
-from .params import spec
+from ..util.params import spec
 
 METADATA_VERSION = 9
 ROS_DISTRO = "jazzy"

@@ -7,7 +7,7 @@ part that turns poses into the state the LADRC loop needs, and refuses to pass o
 
 Per accepted sample:
 
-* frame conversion (``core/frames.py``): Motive Y-up or Z-up (Motive X = north, the rigid body's
+* frame conversion (``core/util/frames.py``): Motive Y-up or Z-up (Motive X = north, the rigid body's
   zero orientation = the body's nose) or ROS ENU/FLU -> NED position and ``q_ned_frd``, sign
   continuous;
 * ZYX Euler angles (roll, pitch, yaw; yaw 0 = nose north, positive = nose east);
@@ -48,8 +48,8 @@ from typing import Sequence
 
 import numpy as np
 
-from . import frames as F
-from .params import spec
+from ..util import frames as F
+from ..util.params import spec
 
 UP_AXES = ("y_up", "z_up")   # not bare y / z: YAML 1.1 reads those as booleans
 SOURCES = ("natnet", "topic")

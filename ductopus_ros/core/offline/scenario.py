@@ -510,7 +510,7 @@ def best_partner(slot: int, free: Sequence[int], loads: Sequence[tuple[Sequence[
     """
     import numpy as np
 
-    from .attachment import load_torque_frd
+    from ..payload.attachment import load_torque_frd
 
     count = geometry.count
     base = np.zeros(3)

@@ -45,8 +45,8 @@ import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
-from .mavlink_maps import UINT16_MAX, MavlinkMaps, RcSample  # noqa: E402
-from .params import ParameterError, spec  # noqa: E402
+from ..util.params import ParameterError, spec  # noqa: E402
+from .maps import UINT16_MAX, MavlinkMaps, RcSample  # noqa: E402
 
 #: COMPONENT_ARM_DISARM param2 that forces a disarm even in flight (PX4 and ArduPilot convention).
 FORCE_DISARM_MAGIC = 21196.0

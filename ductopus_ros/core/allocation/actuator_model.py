@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .params import RotorParams, VaneParams
+from ..util.params import RotorParams, VaneParams
 
 
 @dataclass(frozen=True)

@@ -27,8 +27,8 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Sequence
 
-from .frames import wrap_angle
-from .params import ParameterError, spec
+from ..util.frames import wrap_angle
+from ..util.params import ParameterError, spec
 
 MAX_INDEX = 63  # highest axis/button index accepted in parameters; -1 means "not used"
 

@@ -34,11 +34,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .allocation import Allocator, AllocatorConfig
+from ..allocation.actuator_allocator import Allocator, AllocatorConfig
+from ..util.params import ParameterError, VehicleParams, spec
 from .eso import DISCRETIZATIONS, wrap_pi
 from .ladrc import ActuatorLag, LadrcAxis, ReferenceShaper, check_bandwidths
 from .outer_loop import AltitudeConfig, AltitudeHold, PositionHold, PositionHoldConfig
-from .params import ParameterError, VehicleParams, spec
 from .pid import PidAxis, pid_gains_for_bandwidth
 
 MODE_DISARMED = 0
@@ -71,7 +71,7 @@ def _pid_defaults(w: tuple[float, ...], a: float = 0.5) -> tuple[tuple[float, ..
 # Defaults: tuned on the roll-axis model of simulate_roll_load_step (servo 20 ms lag + 860 unit/s
 # slew, 120 Hz mocap with 5 ms latency and 1e-4 rad noise, 30 Hz rate filter) by a sweep over the
 # 65 g attach (ductopus_ros/bench/control.py --sweep), then checked in the 6-DOF core simulator
-# (core/simulator.py) on the paper's 25/35/45/65 g sequence at mocap noise 1e-4 and 1e-3 rad:
+# (core/sim/sim.py) on the paper's 25/35/45/65 g sequence at mocap noise 1e-4 and 1e-3 rad:
 # w_c = 10, w_o = 4 w_c meets peak <= 3 deg / recovery <= 1 s at both noise levels. Faster
 # observers (w_o = 5..7 w_c) are better on the axis model at low noise but turn 1e-3 rad mocap
 # noise into torque noise that eats the servo slew (limit cycles); w_c is bounded by the servo.
@@ -778,7 +778,7 @@ def simulate_roll_load_step(vehicle: VehicleParams, config: ControllerConfig, *,
     """
     import time as _time
 
-    from .actuator_model import wrench_from_actuators
+    from ..allocation.actuator_model import wrench_from_actuators
 
     allocator = Allocator(vehicle, AllocatorConfig())
     ctl = AttitudeController(vehicle, config)

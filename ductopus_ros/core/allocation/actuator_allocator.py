@@ -40,8 +40,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..util.params import VehicleParams, spec
 from .actuator_model import airspeed_factor, rotor_speed_sq_for, vane_moment_matrix
-from .params import VehicleParams, spec
 
 # Mirrors of ductopus_interfaces/ActuatorCommand SAT_* constants (a test keeps them equal).
 SAT_NONE = 0

@@ -40,8 +40,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .bench_data import BenchLog, mount_rotation
-from .params import ParameterError, VehicleParams, from_flat, spec, to_flat
+from ..util.params import ParameterError, VehicleParams, from_flat, spec, to_flat
+from .rig_data import RigLog, mount_rotation
 
 
 class BadLogError(ValueError):
@@ -262,7 +262,7 @@ def _finite_rows(*arrays: np.ndarray) -> np.ndarray:
     return ok
 
 
-def _unit_checks(log: BenchLog, opts: IdentifyOptions, findings: list[Finding]) -> None:
+def _unit_checks(log: RigLog, opts: IdentifyOptions, findings: list[Finding]) -> None:
     w_max = float(np.max(np.abs(log.cmd_rotor_speed))) if log.cmd_rotor_speed.size else 0.0
     d_max = float(np.max(np.abs(log.cmd_vane))) if log.cmd_vane.size else 0.0
     f_max = float(np.max(np.abs(log.force_n))) if log.force_n.size else 0.0
@@ -310,7 +310,7 @@ def command_change_points(w: np.ndarray, d: np.ndarray, opts: IdentifyOptions) -
     return out
 
 
-def prepare(log: BenchLog, opts: IdentifyOptions) -> tuple[Samples | None, list[Finding]]:
+def prepare(log: RigLog, opts: IdentifyOptions) -> tuple[Samples | None, list[Finding]]:
     """Clean, align and transform a log; (None, findings) when it is unusable."""
     findings: list[Finding] = []
     nc, ns = log.cmd_t_s.size, log.ft_t_s.size
@@ -338,7 +338,7 @@ def prepare(log: BenchLog, opts: IdentifyOptions) -> tuple[Samples | None, list[
                                    "broken logger or sensor link: fix the log, do not fit it")))
         if level == "error":
             return None, findings
-    log = BenchLog(log.cmd_t_s[ok_c], log.cmd_rotor_speed[ok_c], log.cmd_vane[ok_c],
+    log = RigLog(log.cmd_t_s[ok_c], log.cmd_rotor_speed[ok_c], log.cmd_vane[ok_c],
                    log.ft_t_s[ok_s], log.force_n[ok_s], log.torque_n_m[ok_s])
     if log.cmd_t_s.size == 0 or log.ft_t_s.size == 0:
         findings.append(Finding("error", "log", "empty", "no finite samples left"))
@@ -632,7 +632,7 @@ class IdentifyResult:
         return "\n".join(lines)
 
 
-def identify(log: BenchLog, prior: VehicleParams, opts: IdentifyOptions = IdentifyOptions(),
+def identify(log: RigLog, prior: VehicleParams, opts: IdentifyOptions = IdentifyOptions(),
              tests: Sequence[int] = (1, 2)) -> IdentifyResult:
     """Fit the requested tests; raise :class:`BadLogError` with every finding if any is an error."""
     if not tests or any(t not in (1, 2) for t in tests):
@@ -693,7 +693,7 @@ def parameter_file_text(result: IdentifyResult, sources: Sequence[str], prior_so
                         stamp: str = "") -> str:
     """A ROS 2 parameter file in the form of config/ductopus.yaml (``/**: ros__parameters:``)
     with the identified values in and a comment saying where every identified value came from."""
-    from .params import describe
+    from ..util.params import describe
 
     v = result.vehicle
     flat = to_flat(v)
