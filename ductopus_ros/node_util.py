@@ -24,6 +24,9 @@ from .lean_executor import LeanExecutor
 
 T = TypeVar("T")
 
+#: diagnostic_msgs/DiagnosticStatus levels (the message's own constants are bytes)
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
 
 def declare_dataclass(node: Node, cls: type[T], prefix: str = "") -> T:
     """Declare one ROS parameter per (nested) field of ``cls`` and return the validated values.

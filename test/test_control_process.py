@@ -13,6 +13,7 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 from std_srvs.srv import SetBool, Trigger
 
 from ductopus_ros import names
+from ductopus_ros.core.util.stamps import stamp_to_s
 from harness import CONFIG, NodeProcess, wait_until
 
 STATE_RATE_HZ = 120.0
@@ -153,8 +154,8 @@ def test_commands_at_the_idle_rate_on_the_ground_and_one_per_state_plus_ticks_wh
         t_first = time.monotonic()
         wait_until(lambda: time.monotonic() - t_first > seconds, seconds + 5, 0.05, "a window")
         last = esos.last()
-        dt = (last.header.stamp.sec + last.header.stamp.nanosec * 1e-9) - (
-            first.header.stamp.sec + first.header.stamp.nanosec * 1e-9)
+        dt = (stamp_to_s(last.header.stamp)) - (
+            stamp_to_s(first.header.stamp))
         return ((last.steps - first.steps) / dt,
                 (last.predict_only_steps - first.predict_only_steps) / dt)
 
@@ -215,7 +216,7 @@ def test_emergency_stop_zeroes_the_next_rotor_command_and_latches(peer, graph) -
         assert all(not m.armed and m.rotor_speed[0] == 0.0 and m.rotor_speed[1] == 0.0 for m in after)
         # nothing computed after the reply was a non-zero command
         late = [m for m in acts.messages
-                if m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 > t_resp]
+                if stamp_to_s(m.header.stamp) > t_resp]
         assert late and all(not m.armed for m in late)
         esos.wait_for(lambda m: m.mode == EsoState.MODE_EMERGENCY, 2, "EMERGENCY mode")
         again = peer.call(SetBool, names.ARM, SetBool.Request(data=True))

@@ -10,8 +10,8 @@ from ductopus_ros.core.control.eso import (
     ExtendedStateObserver,
     continuous_gains,
     current_gains,
-    wrap_pi,
 )
+from ductopus_ros.core.util.frames import wrap_angle
 
 
 @pytest.mark.parametrize("w_o", [10.0, 36.0, 50.0, 120.0, 400.0])
@@ -118,9 +118,9 @@ def test_wrapped_innovation_takes_the_short_way_across_pi() -> None:
     e = eso.correct(-math.pi + 0.05)
     assert e == pytest.approx(0.1, abs=1e-9)
     assert -math.pi < eso.z1 <= math.pi
-    assert abs(wrap_pi(eso.z1 - (math.pi - 0.05))) < 0.1 + 1e-9
-    assert wrap_pi(math.pi) == pytest.approx(math.pi)
-    assert wrap_pi(-math.pi) == pytest.approx(math.pi)
+    assert abs(wrap_angle(eso.z1 - (math.pi - 0.05))) < 0.1 + 1e-9
+    assert wrap_angle(math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(-math.pi) == pytest.approx(math.pi)
 
 
 def test_bad_observer_parameters_are_refused_with_a_reason() -> None:

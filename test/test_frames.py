@@ -153,6 +153,19 @@ def test_wrap_angle_to_half_open_interval():
     assert yaw_err == pytest.approx(-2 * DEG)            # the short way round
 
 
+def test_wrap_angles_for_arrays_agrees_with_wrap_angle():
+    a = np.linspace(-7 * math.pi, 7 * math.pi, 1001)
+    assert close(F.wrap_angles(a), np.array([F.wrap_angle(x) for x in a]), 1e-12)
+    assert F.wrap_angles(-math.pi) == pytest.approx(math.pi) and isinstance(F.wrap_angles(1.0), float)
+
+
+def test_stamp_to_s_reads_sec_and_nanosec():
+    from types import SimpleNamespace
+
+    from ductopus_ros.core.util.stamps import stamp_to_s
+    assert stamp_to_s(SimpleNamespace(sec=12, nanosec=500_000_000)) == 12.5
+
+
 def test_body_rate_from_quaternion_difference():
     q0 = F.quat_from_euler_zyx(0.2, -0.1, 1.0)
     for axis, rate in (([1, 0, 0], 1.0), ([0, 1, 0], -2.0), ([0, 0, 1], 0.5)):

@@ -18,6 +18,8 @@ import time
 import numpy as np
 import pytest
 
+from ductopus_ros.core.util.stamps import stamp_to_s
+
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink reads it on import: the E402 imports below
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
@@ -478,7 +480,7 @@ def test_closed_loop_hovers_through_mavlink(peer, procs):
         raise
 
     def sim_t(m) -> float:
-        return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+        return stamp_to_s(m.header.stamp)
     try:
         up = truth.wait_for(lambda m: -m.position.z > 0.9, 120.0, "take-off to 1 m")
     except TimeoutError:

@@ -11,7 +11,6 @@ from ductopus_ros.core.mocap.mocap_ingest import (
     ClockMapper,
     FilterParams,
     HealthParams,
-    LatencyStats,
     MocapIngestParams,
     MocapPipeline,
     PoseSample,
@@ -20,6 +19,7 @@ from ductopus_ros.core.mocap.mocap_ingest import (
 )
 from ductopus_ros.core.util import frames as F
 from ductopus_ros.core.util import params as P
+from ductopus_ros.core.util.stats import LatencyStats
 
 S45 = math.sqrt(0.5)
 

@@ -23,6 +23,7 @@ from geometry_msgs.msg import PoseStamped
 
 from ductopus_ros import names
 from ductopus_ros.core.util import frames as F
+from ductopus_ros.core.util.stamps import stamp_to_s
 from harness import NodeProcess, wait_until
 
 RATE_HZ = 120.0
@@ -377,7 +378,7 @@ def test_pose_topic_from_a_reliable_publisher_gives_the_true_attitude(peer, proc
     msgs = [m for m in states.messages if m.tracking_valid]
     assert len(msgs) >= 50 and all(m.source == AttitudeState.SOURCE_POSE_TOPIC for m in msgs)
     for m in msgs:
-        k = int(round((m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 - t0) / 0.01))
+        k = int(round((stamp_to_s(m.header.stamp) - t0) / 0.01))
         roll, pitch, yaw = sent[k]
         assert abs(m.roll - roll) < 1e-6 and abs(m.pitch - pitch) < 1e-6
         assert abs(F.wrap_angle(m.yaw - yaw)) < 1e-6

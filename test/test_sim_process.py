@@ -24,6 +24,7 @@ from std_srvs.srv import SetBool, Trigger
 from ductopus_ros import names
 from ductopus_ros.core.util import frames as F
 from ductopus_ros.core.util.params import VehicleParams
+from ductopus_ros.core.util.stamps import stamp_to_s
 from harness import NodeProcess, wait_until
 
 V = VehicleParams()
@@ -149,7 +150,7 @@ def test_mocap_pose_and_natnet_frames_decode_to_the_simulated_pose(peer, procs, 
     p = got[-1].pose.position
     assert (p.x, p.y, p.z) == (pytest.approx(-0.3, abs=2e-3), pytest.approx(0.5, abs=2e-3),
                                pytest.approx(1.0, abs=2e-3))
-    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in got])
+    stamps = np.array([stamp_to_s(m.header.stamp) for m in got])
     assert np.median(np.diff(stamps)) == pytest.approx(1 / 120, abs=2e-4)
     t = truth.wait_count(1)[-1]
     assert t.source == AttitudeState.SOURCE_SIM_TRUTH and t.yaw == pytest.approx(0.4, abs=1e-9)
@@ -213,7 +214,7 @@ def test_closed_loop_hover_through_ros_in_lockstep_for_10s(peer, procs):
                what="control/arm accepted")
 
     def sim_t(m) -> float:
-        return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+        return stamp_to_s(m.header.stamp)
     commands.wait_for(lambda m: m.armed, what="an armed actuator command")
     # take-off: from the first sample within 2 cm of 1 m, 3 s of simulated settling
     up = truth.wait_for(lambda m: abs(-m.position.z - 1.0) < 0.02, timeout=300,

@@ -18,6 +18,7 @@ from std_srvs.srv import Trigger
 from ductopus_ros import names
 from ductopus_ros.core.payload.attachment import load_torque_frd
 from ductopus_ros.core.util.params import SlotParams
+from ductopus_ros.core.util.stamps import stamp_to_s
 from harness import CONFIG, NodeProcess, wait_until
 
 SM_CONFIG = CONFIG / "slot_manager.yaml"
@@ -416,7 +417,7 @@ class Flight:
     def sim_time(self) -> float:
         """The newest ESO stamp: the controller stamps with the state's (simulated) time."""
         m = self.eso.last()
-        return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+        return stamp_to_s(m.header.stamp)
 
     def attach(self, slots, mass: float):
         from ductopus_interfaces.srv import AttachLoad

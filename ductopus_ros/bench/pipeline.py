@@ -45,6 +45,7 @@ from ductopus_ros.bench import ROOT
 from ductopus_ros.core.sim.board_standin import BoardStandin
 from ductopus_ros.core.sim.motive_server import MotiveServer
 from ductopus_ros.core.util import frames as F
+from ductopus_ros.core.util.stamps import stamp_to_s
 from ductopus_ros.tools.demo_graph import Graph, GraphOptions, Proc, lib_dir
 
 CHAIN = ("mocap_ingest", "attitude_controller", "actuator_allocator", "mavlink_bridge")
@@ -144,9 +145,9 @@ def read_bag(bag: Path) -> tuple[dict[int, float], list[tuple[float, float]]]:
                     topics=["/" + N.ACTUATORS, "/" + N.STATE]):
                 if ch.topic == "/" + N.ACTUATORS:
                     usec = m.header.stamp.sec * 1_000_000 + m.header.stamp.nanosec // 1000
-                    cmd[usec] = m.source_stamp.sec + m.source_stamp.nanosec * 1e-9
+                    cmd[usec] = stamp_to_s(m.source_stamp)
                 else:
-                    st = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                    st = stamp_to_s(m.header.stamp)
                     states.append((st, st + m.age))
     return cmd, states
 

@@ -25,6 +25,7 @@ from ductopus_ros.core.allocation.actuator_allocator import Allocator
 from ductopus_ros.core.control.attitude_controller import AttitudeController, Setpoint
 from ductopus_ros.core.sim.sim import CoreClosedLoop, InitialParams, SimConfig, Simulator
 from ductopus_ros.core.util.params import VehicleParams
+from ductopus_ros.core.util.stamps import stamp_to_s
 
 V = VehicleParams()
 HOVER = SimConfig(initial=InitialParams(altitude_m=1.0, hovering=True))
@@ -150,7 +151,7 @@ def bench_ros(seconds: float) -> float | None:
     node = rclpy.create_node("bench_sim")
     clock = []
     node.create_subscription(Clock, names.CLOCK, lambda m: clock.append(
-        (time.monotonic(), m.clock.sec + m.clock.nanosec * 1e-9)), 10)
+        (time.monotonic(), stamp_to_s(m.clock))), 10)
     sp_pub = node.create_publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE)
     arm = node.create_client(SetBool, names.ARM)
     try:

@@ -31,8 +31,8 @@ from rclpy.node import Node
 from .. import names, node_util
 from ..core.allocation.actuator_allocator import AllocationResult, Allocator, AllocatorConfig
 from ..lean_executor import polled
+from ..node_util import OK, WARN
 
-OK, WARN, ERROR = 0, 1, 2
 FLYING_MODES = (EsoState.MODE_ARMED, EsoState.MODE_FAILSAFE)
 MODE_TEXT = {EsoState.MODE_DISARMED: "DISARMED", EsoState.MODE_ARMED: "ARMED",
              EsoState.MODE_FAILSAFE: "FAILSAFE", EsoState.MODE_EMERGENCY: "EMERGENCY"}

@@ -58,11 +58,12 @@ from ..core.control.attitude_controller import (
     Setpoint,
     StateSample,
 )
-from ..core.mocap.mocap_ingest import LatencyStats
 from ..core.util import params as P
+from ..core.util.stamps import stamp_to_s
+from ..core.util.stats import LatencyStats
 from ..lean_executor import polled
+from ..node_util import ERROR, OK, WARN
 
-OK, WARN, ERROR = 0, 1, 2
 _FLYING = (MODE_ARMED, MODE_FAILSAFE)
 BODY_FRAME = "frd"
 
@@ -74,10 +75,6 @@ def _plain(value):
 def _fmt(value_s: float, scale: float, fmt: str) -> str:
     """A percentile for /diagnostics in the given unit; "n/a" before the first sample (NaN)."""
     return fmt.format(value_s * scale) if math.isfinite(value_s) else "n/a"
-
-
-def _stamp_s(stamp) -> float:
-    return stamp.sec + stamp.nanosec * 1e-9
 
 
 class AttitudeControllerNode(Node):
@@ -214,7 +211,7 @@ class AttitudeControllerNode(Node):
 
     def _on_state(self, msg: AttitudeState, info: dict) -> None:
         av, p, v = msg.angular_velocity, msg.position, msg.velocity
-        stamp_s = _stamp_s(msg.header.stamp)
+        stamp_s = stamp_to_s(msg.header.stamp)
         age = self._sample_age_s(stamp_s, msg.age)
         sample = StateSample(stamp_s, msg.roll, msg.pitch, msg.yaw,
                              (av.x, av.y, av.z), (p.x, p.y, p.z), (v.x, v.y, v.z),

@@ -43,8 +43,8 @@ from ..core.mavlink.mavlink_bridge import (
 from ..core.util import frames
 from ..core.util.params import ParameterError
 from ..lean_executor import polled
+from ..node_util import ERROR, OK, WARN
 
-OK, WARN, ERROR = 0, 1, 2
 _FLYING = (EsoState.MODE_ARMED, EsoState.MODE_FAILSAFE)
 #: parameters that may change while running (everything else is fixed at start-up)
 _LIVE_PREFIXES = ("maps.rc.", "publish_rc")

@@ -27,7 +27,6 @@ from rclpy.node import Node
 from .. import names
 from ..core.mocap.mocap_ingest import (
     ClockMapper,
-    LatencyStats,
     MocapIngestParams,
     MocapPipeline,
     PoseSample,
@@ -37,10 +36,20 @@ from ..core.mocap.mocap_ingest import (
 from ..core.mocap.natnet_client import NatNetClient, NatNetClientConfig, ReceivedFrame
 from ..core.util import frames as F
 from ..core.util import params as P
-from ..node_util import declare_dataclass, diagnostic_status, publish_diagnostics, read_dataclass, run
+from ..core.util.stamps import stamp_to_s
+from ..core.util.stats import LatencyStats
+from ..node_util import (
+    OK,
+    STALE,
+    WARN,
+    declare_dataclass,
+    diagnostic_status,
+    publish_diagnostics,
+    read_dataclass,
+    run,
+)
 
 MAX_MOTIVE_LATENCY_S = 1.0     # exposure -> transmit beyond this: the stamps are not trusted
-_OK, _WARN, _STALE = 0, 1, 3      # diagnostic_msgs/DiagnosticStatus levels
 
 #: Parameters that need a restart (sockets / subscriptions are built from them).
 _RESTART_KEYS = ("source", "up_axis", "natnet.", "topic.", "latency_window")
@@ -273,7 +282,7 @@ class MocapIngest(Node):
     # --- PoseStamped -----------------------------------------------------------------------
     def _on_pose(self, msg: PoseStamped) -> None:
         recv = time.time()
-        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        t = stamp_to_s(msg.header.stamp)
         if t <= 0.0:
             self.unstamped += 1
             t = recv
@@ -335,7 +344,7 @@ class MocapIngest(Node):
             "latency_samples": len(self.latency),
             "age_p50_ms": f"{age[0] * 1e3:.3f}", "age_p99_ms": f"{age[1] * 1e3:.3f}",
         }
-        level = _OK
+        level = OK
         message = "tracking"
         dropped = (c.repeats + c.out_of_order + c.jumps + c.implausible_stamps + c.non_finite)
         if self.client is not None:
@@ -361,15 +370,15 @@ class MocapIngest(Node):
             for k, v in sorted(cs.errors_by_type.items()):
                 values[f"decode_errors.{k}"] = v
             if not self.client.connected:
-                level, message = _WARN, "waiting for Motive server info"
+                level, message = WARN, "waiting for Motive server info"
             elif self.client.body_id is None:
-                level, message = _WARN, (
+                level, message = WARN, (
                     f"rigid body {self.p.natnet.rigid_body_name!r} not in Motive's models")
         else:
             values["unstamped"] = self.unstamped
         values["dropped_total"] = dropped
-        if level == _OK and self.pipeline.stale:
-            level, message = _STALE, "no fresh valid pose"
+        if level == OK and self.pipeline.stale:
+            level, message = STALE, "no fresh valid pose"
         status = diagnostic_status(self, level, message, values)
         publish_diagnostics(self, self.diag_pub, [status])
 

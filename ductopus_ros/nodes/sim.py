@@ -62,7 +62,10 @@ from ..core.sim.payloads import MAGNETISED_DUTY
 from ..core.sim.sim import ActuatorDemand, SimConfig, SimNodeParams, Simulator
 from ..core.util import frames as F
 from ..core.util import params as P
+from ..core.util.stamps import stamp_to_s
 from ..node_util import (
+    OK,
+    WARN,
     declare_dataclass,
     declare_vehicle,
     diagnostic_status,
@@ -71,7 +74,6 @@ from ..node_util import (
     run_nodes,
 )
 
-_OK, _WARN = 0, 1
 #: Node parameters applied at once; every other node parameter needs a restart.
 #: lockstep, before the first command answered: wall time between re-sends of the same instant
 _LOCKSTEP_STARTUP_RETRY_S = 0.05
@@ -84,10 +86,6 @@ def _to_time(msg: TimeMsg, t: float) -> TimeMsg:
     msg.sec = int(sec)
     msg.nanosec = min(999_999_999, int(round((t - sec) * 1e9)))
     return msg
-
-
-def _from_time(msg: TimeMsg) -> float:
-    return msg.sec + msg.nanosec * 1e-9
 
 
 class SimNode(Node):
@@ -128,7 +126,7 @@ class SimNode(Node):
         self.lockstep_superseded = 0
         self.pacing_resets = 0
         # how late the real-time thread woke for its deadlines (s): a late sim is late hardware
-        from ..core.mocap.mocap_ingest import LatencyStats
+        from ..core.util.stats import LatencyStats
         self.wake_late = LatencyStats(4096)
         self.wake_late_max_s = 0.0
         self.wake_late_over_10ms = 0
@@ -275,7 +273,7 @@ class SimNode(Node):
             # older step's command (a predict-only tick arriving late) is superseded, so every
             # step applies exactly one command and a closed-loop run is repeatable.
             awaited = self._awaited_stamp
-            src = _from_time(msg.source_stamp)
+            src = stamp_to_s(msg.source_stamp)
             if awaited is not None and src != 0.0 and src + 1e-9 < awaited:
                 self.lockstep_superseded += 1
                 return
@@ -678,9 +676,9 @@ class SimNode(Node):
             "poses_published": self.poses_published, "natnet_frames": self.natnet_frames,
             "battery_v": f"{sim.battery_voltage_v:.2f}", "last_event": self._last_event,
         }
-        level, text = _OK, "running"
+        level, text = OK, "running"
         if sim.watchdog_trips:
-            level, text = _WARN, f"actuator watchdog tripped {sim.watchdog_trips} times"
+            level, text = WARN, f"actuator watchdog tripped {sim.watchdog_trips} times"
         publish_diagnostics(self, self.diag_pub, [diagnostic_status(self, level, text, values)])
 
     # --- services ----------------------------------------------------------------------------

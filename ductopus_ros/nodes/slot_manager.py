@@ -27,6 +27,7 @@ from std_srvs.srv import Trigger
 
 from .. import names, node_util
 from ..core.payload import slot_manager as S
+from ..core.util.stamps import stamp_to_s
 
 
 class SlotManagerNode(Node):
@@ -129,7 +130,7 @@ class SlotManagerNode(Node):
         counted and ignored, and the board and the state file decide."""
         if self.core.adopted:
             return
-        age = self._now() - (msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+        age = self._now() - stamp_to_s(msg.header.stamp)
         limit = max(3.0 / self.params.state_rate_hz, 3.0)
         if -1.0 <= age <= limit:
             self._prev_state = msg
@@ -197,7 +198,7 @@ class SlotManagerNode(Node):
             # Fall back on z3 / b0: with y'' = b0 u + f, an external torque tau gives f = b0 tau
             # at steady state, which is what attitude_controller publishes as disturbance_torque.
             tau = [(float(z) / float(b)) if b else math.nan for z, b in zip(msg.z3, msg.b0, strict=True)]
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        stamp = stamp_to_s(msg.header.stamp)
         sample = S.EsoSample(
             t_s=stamp if stamp > 0.0 else self._now(),
             armed=msg.mode == EsoState.MODE_ARMED,

@@ -18,8 +18,8 @@ from std_srvs.srv import SetBool, Trigger
 
 from .. import names, node_util
 from ..core.control.teleop import Action, PilotState, Teleop, TeleopOutput, TeleopParams, VehicleFeedback
+from ..node_util import ERROR, OK, WARN
 
-OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 SERVICE_WAIT_S = 1.0       # an arm/kill request waits this long for its service to appear
 
 

@@ -44,6 +44,7 @@ from ..core.offline.identify import (
 )
 from ..core.offline.rig_data import RigConfig, RigLog
 from ..core.util.params import ParameterError, default_config_dir, load_vehicle
+from ..core.util.stamps import stamp_to_s
 
 COMMAND_TOPIC = names.ACTUATORS       # ductopus_interfaces/ActuatorCommand
 WRENCH_TOPIC = names.BENCH_WRENCH     # geometry_msgs/WrenchStamped of the F/T sensor
@@ -93,7 +94,7 @@ def _stamp_s(msg, log_time_ns: int, time_source: str) -> float:
     if time_source == "header":
         st = msg.header.stamp
         if st.sec or st.nanosec:
-            return st.sec + st.nanosec * 1e-9
+            return stamp_to_s(st)
     return log_time_ns * 1e-9
 
 

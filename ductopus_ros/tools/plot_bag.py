@@ -37,6 +37,7 @@ import numpy as np
 
 from ductopus_ros import names
 from ductopus_ros.core.recording import rosbag2 as rb
+from ductopus_ros.core.util.frames import wrap_angles
 
 STATE, SETPOINT, ESO = names.STATE, names.SETPOINT, names.ESO
 ACTUATORS, SLOT_STATE, SIM_LOADS = names.ACTUATORS, names.SLOT_STATE, names.SIM_LOADS
@@ -106,11 +107,6 @@ def _topic(ns: str, name: str) -> str:
     if name.startswith("/"):
         return name
     return (ns.rstrip("/") + "/" + name) if ns else "/" + name
-
-
-def wrap(a: np.ndarray) -> np.ndarray:
-    """Angles to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - a, 2 * np.pi)
 
 
 def load_flight(bag: str | Path, namespace: str = "", progress: bool = True) -> FlightData:
@@ -255,7 +251,7 @@ def stage_metrics(data: FlightData, stages: Sequence[Stage]) -> list[StageMetric
         sel = (t >= s.start) & (t < s.end)
         rms, peak = {}, {}
         for a in AXES:
-            err = wrap(des[a][sel] - data.state.arr(a)[sel])
+            err = wrap_angles(des[a][sel] - data.state.arr(a)[sel])
             err = err[np.isfinite(err)]
             rms[a] = float(np.degrees(np.sqrt(np.mean(err ** 2)))) if err.size else float("nan")
             peak[a] = float(np.degrees(np.max(np.abs(err)))) if err.size else float("nan")
@@ -299,7 +295,7 @@ def plot(data: FlightData, stages: Sequence[Stage], events: Sequence[Event],
         ax.plot(t, np.degrees(des[a]), color="tab:blue", lw=1.2, label="desired")
         actual = data.state.arr(a)
         if a == "yaw":  # draw yaw next to its reference, not 360 deg away across the +-180 cut
-            actual = np.where(np.isfinite(des[a]), des[a] - wrap(des[a] - actual), actual)
+            actual = np.where(np.isfinite(des[a]), des[a] - wrap_angles(des[a] - actual), actual)
         ax.plot(t, np.degrees(actual), color="tab:red", lw=0.9, label="actual")
         ax.set_ylabel(f"{a} (deg)")
         ax.grid(alpha=0.3)

@@ -35,8 +35,9 @@ from typing import NamedTuple
 import numpy as np
 
 from ..allocation.actuator_allocator import Allocator, AllocatorConfig
+from ..util.frames import wrap_angle
 from ..util.params import ParameterError, VehicleParams, spec
-from .eso import DISCRETIZATIONS, wrap_pi
+from .eso import DISCRETIZATIONS
 from .ladrc import ActuatorLag, LadrcAxis, ReferenceShaper, check_bandwidths
 from .outer_loop import AltitudeConfig, AltitudeHold, PositionHold, PositionHoldConfig
 from .pid import PidAxis, pid_gains_for_bandwidth
@@ -550,7 +551,7 @@ class AttitudeController:
             return
         t = self.config.tilt_max_rad
         self._setpoint = replace(
-            sp, roll=min(max(sp.roll, -t), t), pitch=min(max(sp.pitch, -t), t), yaw=wrap_pi(sp.yaw),
+            sp, roll=min(max(sp.roll, -t), t), pitch=min(max(sp.pitch, -t), t), yaw=wrap_angle(sp.yaw),
             thrust_n=min(max(sp.thrust_n, 0.0), self.config.thrust_max_n))
 
     def observe(self, now_s: float, measurement: StateSample,

@@ -30,18 +30,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..util.frames import wrap_angle
+
 DISCRETIZATIONS = ("current", "euler")
-
-_TWO_PI = 2.0 * math.pi
-
-
-def wrap_pi(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    w = math.fmod(a + math.pi, _TWO_PI)
-    if w <= 0.0:
-        w += _TWO_PI
-    return w - math.pi
-
 
 def current_gains(w_o_rad_s: float, h_s: float) -> tuple[float, float, float]:
     """Closed-form correction gains L_c of the current discrete ESO, all poles at exp(-w_o h)."""
@@ -104,7 +95,7 @@ class ExtendedStateObserver:
 
     def reset(self, z1: float, z2: float = 0.0, z3: float = 0.0) -> None:
         """Bumpless start: estimate = the measured angle and rate, no disturbance."""
-        self.z1 = wrap_pi(z1) if self.wrap else float(z1)
+        self.z1 = wrap_angle(z1) if self.wrap else float(z1)
         self.z2 = float(z2)
         self.z3 = float(z3)
         self._since_correction_s = 0.0
@@ -132,7 +123,7 @@ class ExtendedStateObserver:
             return
         self.z1, self.z2 = self._propagate(self.z1, self.z2, h_s, u)
         if self.wrap:
-            self.z1 = wrap_pi(self.z1)
+            self.z1 = wrap_angle(self.z1)
         self._since_correction_s += h_s
 
     def predicted(self, segments) -> tuple[float, float, float]:
@@ -141,7 +132,7 @@ class ExtendedStateObserver:
         for h, u in segments:
             z1, z2 = self._propagate(z1, z2, h, u)
         if self.wrap and segments:
-            z1 = wrap_pi(z1)
+            z1 = wrap_angle(z1)
         return z1, z2, self.z3
 
     def gains(self, h_s: float) -> tuple[float, float, float]:
@@ -163,14 +154,14 @@ class ExtendedStateObserver:
         h = self._since_correction_s if h_s is None else h_s
         e = y - self.z1
         if self.wrap:
-            e = wrap_pi(e)
+            e = wrap_angle(e)
         if h > 0.0:
             l1, l2, l3 = self.gains(h)
             self.z1 += l1 * e
             self.z2 += l2 * e
             self.z3 += l3 * e
             if self.wrap:
-                self.z1 = wrap_pi(self.z1)
+                self.z1 = wrap_angle(self.z1)
         self._since_correction_s = 0.0
         return e
 

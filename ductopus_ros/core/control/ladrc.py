@@ -30,7 +30,8 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from .eso import ExtendedStateObserver, wrap_pi
+from ..util.frames import wrap_angle
+from .eso import ExtendedStateObserver
 
 
 @dataclass(frozen=True)
@@ -186,7 +187,7 @@ class LadrcAxis:
         z1, z2, z3 = self._predict_now()
         e = reference_rad - z1
         if self.wrap:
-            e = wrap_pi(e)
+            e = wrap_angle(e)
         u0 = self.kp * e + self.kd * (reference_rate_rad_s - z2) + reference_accel_rad_s2
         return u0, (u0 - z3) / self.eso.b0
 
@@ -248,7 +249,7 @@ class ReferenceShaper:
         self.r_ddot = 0.0
 
     def reset(self, value: float, rate: float = 0.0) -> None:
-        self.r = wrap_pi(value) if self.wrap else float(value)
+        self.r = wrap_angle(value) if self.wrap else float(value)
         self.r_dot = max(min(float(rate), self.rate_max), -self.rate_max)
         self.r_ddot = 0.0
 
@@ -259,7 +260,7 @@ class ReferenceShaper:
             w = self.bandwidth
             e = target - self.r
             if self.wrap:
-                e = wrap_pi(e)
+                e = wrap_angle(e)
             acc = w * w * e + 2.0 * w * (target_rate - self.r_dot)
             acc = max(min(acc, self.accel_max), -self.accel_max)
             r_dot = max(min(self.r_dot + acc * h_s, self.rate_max), -self.rate_max)
@@ -267,5 +268,5 @@ class ReferenceShaper:
             self.r += 0.5 * (self.r_dot + r_dot) * h_s
             self.r_dot = r_dot
             if self.wrap:
-                self.r = wrap_pi(self.r)
+                self.r = wrap_angle(self.r)
         return self.r, self.r_dot, self.r_ddot

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from .eso import wrap_pi
+from ..util.frames import wrap_angle
 from .ladrc import AxisSignals
 
 
@@ -62,7 +62,7 @@ class PidAxis:
 
     def reset(self, angle_rad: float, rate_rad_s: float = 0.0) -> None:
         self.integral = 0.0
-        self._y = wrap_pi(angle_rad) if self.wrap else float(angle_rad)
+        self._y = wrap_angle(angle_rad) if self.wrap else float(angle_rad)
         self._rate = float(rate_rad_s)
         self._since_measurement_s = 0.0
 
@@ -70,7 +70,7 @@ class PidAxis:
             reference_accel_rad_s2: float = 0.0) -> tuple[float, float]:
         e = reference_rad - self._y
         if self.wrap:
-            e = wrap_pi(e)
+            e = wrap_angle(e)
         if self.kd > 0.0:
             # k_p e + k_d (r' - y') written as k_d (rate_sp - y') with rate_sp = k_p/k_d e + r',
             # and rate_sp limited (PX4-style angle -> rate cascade): identical for small errors,
@@ -90,12 +90,12 @@ class PidAxis:
         advances only when a new measurement arrives, by the real time since the previous one."""
         self._since_measurement_s += max(h_s, 0.0)
         if measurement_rad is not None:
-            self._y = wrap_pi(measurement_rad) if self.wrap else float(measurement_rad)
+            self._y = wrap_angle(measurement_rad) if self.wrap else float(measurement_rad)
             if rate_rad_s is not None:
                 self._rate = float(rate_rad_s)
             e = reference_rad - self._y
             if self.wrap:
-                e = wrap_pi(e)
+                e = wrap_angle(e)
             if not (self.saturation * e > 0.0):
                 self.integral += self.ki * e * self._since_measurement_s
                 lim = self.integral_limit_n_m / self.inertia

@@ -23,14 +23,8 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from ..util.frames import wrap_angles
 from .scenario import AXES, Criteria
-
-
-def wrap(angle: np.ndarray | float) -> np.ndarray | float:
-    """Wrap to (-pi, pi]."""
-    a = np.asarray(angle, dtype=float)
-    out = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
-    return float(out) if out.ndim == 0 else out
 
 
 def tracking_error(reference: np.ndarray, measured: np.ndarray) -> np.ndarray:
@@ -40,7 +34,7 @@ def tracking_error(reference: np.ndarray, measured: np.ndarray) -> np.ndarray:
     if ref.shape != meas.shape:
         raise ValueError(f"reference {ref.shape} and measured {meas.shape} must have the same shape")
     err = ref - meas
-    err[:, 2] = wrap(err[:, 2])
+    err[:, 2] = wrap_angles(err[:, 2])
     return err
 
 

@@ -43,6 +43,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from ..util.frames import wrap_angle
 from ..util.params import ParameterError, VehicleParams, spec
 from .attachment import (
     SlotError,
@@ -274,10 +275,6 @@ class EsoSample:
 
 def _grams(m_kg: float) -> str:
     return f"{m_kg * 1000.0:.1f} g"
-
-
-def _angle_diff(a: float, b: float) -> float:
-    return abs((a - b + math.pi) % (2.0 * math.pi) - math.pi)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1054,12 +1051,12 @@ class SlotManager:
         az = math.atan2(-d[0], -d[1]) % (2.0 * math.pi)  # azimuth of an added load (CCW)
         tol = math.radians(self.p.azimuth_tolerance_deg)
         nearest = min(range(1, self.count + 1),
-                      key=lambda k: _angle_diff(slot_azimuth_rad(k, self.geometry), az))
+                      key=lambda k: abs(wrap_angle(slot_azimuth_rad(k, self.geometry) - az)))
         # Attach candidates: magnetised groups without a seen load.
         best_attach = None
         for group in self._groups((LoadStatus.NONE, LoadStatus.EXPECTED, LoadStatus.DROPPED)):
             u = self._unit_torque(group)
-            err = _angle_diff(math.atan2(-u[0], -u[1]), az)
+            err = abs(wrap_angle(math.atan2(-u[0], -u[1]) - az))
             if err <= tol and (best_attach is None or err < best_attach[0]):
                 best_attach = (err, group, mag / float(np.hypot(*u)))
         # Drop / release candidates: the step cancels a known load.
@@ -1071,7 +1068,7 @@ class SlotManager:
             if m <= 0:
                 continue
             expect = -load_torque_frd(m, group, self.geometry, self.g)[:2]
-            err = _angle_diff(math.atan2(expect[1], expect[0]), math.atan2(d[1], d[0]))
+            err = abs(wrap_angle(math.atan2(expect[1], expect[0]) - math.atan2(d[1], d[0])))
             ratio = mag / float(np.hypot(*expect))
             if err <= tol and abs(ratio - 1.0) <= self.p.drop_mass_tolerance:
                 score = err + abs(ratio - 1.0)

@@ -111,11 +111,18 @@ def quat_continuous(q: ArrayLike, q_prev: ArrayLike | None) -> np.ndarray:
 
 
 def wrap_angle(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
+    """Angle wrapped to (-pi, pi] (a float; :func:`wrap_angles` for arrays)."""
     w = math.fmod(a + math.pi, 2.0 * math.pi)
     if w <= 0.0:
         w += 2.0 * math.pi
     return w - math.pi
+
+
+def wrap_angles(angle: ArrayLike) -> np.ndarray | float:
+    """Angles wrapped to (-pi, pi], element-wise; a float for a scalar."""
+    a = np.asarray(angle, dtype=float)
+    out = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    return float(out) if out.ndim == 0 else out
 
 
 # --- Euler angles ---------------------------------------------------------------------------
