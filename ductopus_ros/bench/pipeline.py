@@ -4,9 +4,9 @@
 
 This process plays the two pieces of hardware at the ends of the chain, on loopback:
 
-* **Motive**: :class:`core.natnet_server.MotiveServer` streams NatNet 4.1 frames at 120 or 240 Hz,
+* **Motive**: :class:`core.sim.motive_server.MotiveServer` streams NatNet 4.1 frames at 120 or 240 Hz,
   each stamped mid-exposure = the moment it is sent;
-* **the flight board**: :class:`core.board_standin.BoardStandin` receives the bridge's
+* **the flight board**: :class:`core.sim.board_standin.BoardStandin` receives the bridge's
   SET_ACTUATOR_CONTROL_TARGET frames (a thread blocks on its socket and stamps each arrival).
 
 In between run the real executables as separate processes, exactly as in the demo:
@@ -42,9 +42,10 @@ import numpy as np
 
 from ductopus_ros import names as N
 from ductopus_ros.bench import ROOT
-from ductopus_ros.core import frames as F
-from ductopus_ros.core.board_standin import BoardStandin
-from ductopus_ros.core.natnet_server import MotiveServer
+from ductopus_ros.core.sim.board_standin import BoardStandin
+from ductopus_ros.core.sim.motive_server import MotiveServer
+from ductopus_ros.core.util import frames as F
+from ductopus_ros.core.util.stamps import stamp_to_s
 from ductopus_ros.tools.demo_graph import Graph, GraphOptions, Proc, lib_dir
 
 CHAIN = ("mocap_ingest", "attitude_controller", "actuator_allocator", "mavlink_bridge")
@@ -144,9 +145,9 @@ def read_bag(bag: Path) -> tuple[dict[int, float], list[tuple[float, float]]]:
                     topics=["/" + N.ACTUATORS, "/" + N.STATE]):
                 if ch.topic == "/" + N.ACTUATORS:
                     usec = m.header.stamp.sec * 1_000_000 + m.header.stamp.nanosec // 1000
-                    cmd[usec] = m.source_stamp.sec + m.source_stamp.nanosec * 1e-9
+                    cmd[usec] = stamp_to_s(m.source_stamp)
                 else:
-                    st = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                    st = stamp_to_s(m.header.stamp)
                     states.append((st, st + m.age))
     return cmd, states
 
