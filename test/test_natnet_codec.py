@@ -8,7 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from ductopus_ros.core.mocap import natnet as N
+from ductopus_ros.core.mocap import natnet_decode as ND
+from ductopus_ros.core.mocap import natnet_encode as NE
+from ductopus_ros.core.mocap import natnet_messages as N
 from ductopus_ros.core.mocap.natnet_client import NatNetClient, NatNetClientConfig
 from ductopus_ros.core.sim.motive_server import MotiveServer
 
@@ -30,7 +32,7 @@ def close(a: float, b: float, rel: float = F32) -> bool:
 # --- the real Motive 3.0 packets --------------------------------------------------------------
 
 def test_real_server_info_decodes_to_readme_values():
-    info = N.decode(packet("serverinfo_packet_v3.bin"), N.NATNET_3_0)
+    info = ND.decode(packet("serverinfo_packet_v3.bin"), N.NATNET_3_0)
     assert isinstance(info, N.ServerInfo)
     assert info.app_name == "Motive"
     assert (info.app_version.major, info.app_version.minor) == (2, 1)
@@ -42,15 +44,15 @@ def test_real_server_info_decodes_to_readme_values():
 
 
 def test_real_connect_packet_decodes_as_natnetlib_3_0():
-    msg = N.decode(packet("connect_packet_v3.bin"))
+    msg = ND.decode(packet("connect_packet_v3.bin"))
     assert isinstance(msg, N.ConnectRequest)
     assert msg.client_name == "NatNetLib"
     assert msg.natnet_version.as_tuple() == (3, 0, 0, 0)
-    assert N.encode(msg) == packet("connect_packet_v3.bin")
+    assert NE.encode(msg) == packet("connect_packet_v3.bin")
 
 
 def test_real_model_definitions_decode_to_readme_values():
-    md = N.decode(packet("modeldef_packet_v3.bin"), N.NATNET_3_0)
+    md = ND.decode(packet("modeldef_packet_v3.bin"), N.NATNET_3_0)
     assert isinstance(md, N.ModelDefinitions)
     assert len(md.models) == 3
     rb, ms, all_ = md.models
@@ -66,7 +68,7 @@ def test_real_model_definitions_decode_to_readme_values():
 
 
 def test_real_frame_decodes_to_readme_values():
-    f = N.decode(packet("mocapframe_packet_v3.bin"), N.NATNET_3_0)
+    f = ND.decode(packet("mocapframe_packet_v3.bin"), N.NATNET_3_0)
     assert isinstance(f, N.FrameOfData)
     assert f.frame_number == 162734
     assert f.marker_sets == () and len(f.other_markers) == 5
@@ -99,12 +101,12 @@ def test_real_frame_decodes_to_readme_values():
 @pytest.mark.parametrize("name", ["mocapframe_packet_v3.bin", "modeldef_packet_v3.bin"])
 def test_real_packets_reencode_byte_for_byte(name):
     raw = packet(name)
-    assert N.encode(N.decode(raw, N.NATNET_3_0), N.NATNET_3_0) == raw
+    assert NE.encode(ND.decode(raw, N.NATNET_3_0), N.NATNET_3_0) == raw
 
 
 def test_lean_decode_skips_markers_but_keeps_pose_and_timing():
-    full = N.decode(packet("mocapframe_packet_v3.bin"), N.NATNET_3_0)
-    lean = N.decode(packet("mocapframe_packet_v3.bin"), N.NATNET_3_0, full=False)
+    full = ND.decode(packet("mocapframe_packet_v3.bin"), N.NATNET_3_0)
+    lean = ND.decode(packet("mocapframe_packet_v3.bin"), N.NATNET_3_0, full=False)
     assert lean.rigid_bodies == full.rigid_bodies
     assert lean.transmit_ticks == full.transmit_ticks and lean.timestamp_s == full.timestamp_s
     assert lean.labeled_markers == () and lean.skipped_labeled_markers == 6
@@ -116,13 +118,13 @@ def test_lean_decode_skips_markers_but_keeps_pose_and_timing():
 @pytest.mark.parametrize("wrong", [N.NATNET_4_1, N.Version(4, 2)])
 def test_real_3_0_frame_read_as_4_1_is_rejected(wrong):
     with pytest.raises(N.InconsistentPacket):
-        N.decode(packet("mocapframe_packet_v3.bin"), wrong)
+        ND.decode(packet("mocapframe_packet_v3.bin"), wrong)
 
 
 def test_real_3_0_model_definitions_read_as_4_x_are_rejected():
     for wrong in (N.NATNET_4_0, N.NATNET_4_1):
         with pytest.raises(N.NatNetError):
-            N.decode(packet("modeldef_packet_v3.bin"), wrong)
+            ND.decode(packet("modeldef_packet_v3.bin"), wrong)
 
 
 def rich_frame(v: N.Version, frame_number: int = 4242) -> N.FrameOfData:
@@ -152,7 +154,7 @@ def rich_frame(v: N.Version, frame_number: int = 4242) -> N.FrameOfData:
 @pytest.mark.parametrize("v", N.SUPPORTED_VERSIONS, ids=str)
 def test_rich_frame_round_trips_in_every_version(v):
     f = rich_frame(v)
-    got = N.decode(N.encode(f, v), v)
+    got = ND.decode(NE.encode(f, v), v)
     assert got == f
     assert got.models_changed and got.rigid_body(3).tracking_valid
     assert not got.rigid_body(4).tracking_valid
@@ -167,7 +169,7 @@ def test_frame_read_with_the_other_layout_is_rejected_not_misread(written, read)
                 fn, rigid_bodies=(N.RigidBody(1, (fn * 1e-3, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0)),),
                 transmit_ticks=fn + 10, data_received_ticks=fn + 5, mid_exposure_ticks=fn)):
             with pytest.raises(N.NatNetError):
-                N.decode(N.encode(f, written), read)
+                ND.decode(NE.encode(f, written), read)
 
 
 def test_hand_built_4_1_frame_from_the_layout_decodes():
@@ -191,7 +193,7 @@ def test_hand_built_4_1_frame_from_the_layout_decodes():
         struct.pack("<i", 0),                                    # end of data
     ])
     raw = struct.pack("<HH", 7, len(body)) + body
-    f = N.decode(raw, N.NATNET_4_1)
+    f = ND.decode(raw, N.NATNET_4_1)
     assert f.frame_number == 99 and f.other_markers == ((9.0, 8.0, 7.0),)
     assert f.rigid_bodies[0] == N.RigidBody(5, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0),
                                             pytest.approx(0.00025), 1)
@@ -200,9 +202,9 @@ def test_hand_built_4_1_frame_from_the_layout_decodes():
     assert (f.mid_exposure_ticks, f.data_received_ticks, f.transmit_ticks) == (100, 200, 300)
     assert (f.precision_timestamp_s, f.precision_timestamp_frac) == (3, 1 << 30)
     assert f.models_changed
-    assert N.encode(f, N.NATNET_4_1) == raw
+    assert NE.encode(f, N.NATNET_4_1) == raw
     with pytest.raises(N.NatNetError):
-        N.decode(raw, N.NATNET_4_0)
+        ND.decode(raw, N.NATNET_4_0)
 
 
 def test_hand_built_4_0_model_definitions_carry_marker_names():
@@ -210,14 +212,14 @@ def test_hand_built_4_0_model_definitions_carry_marker_names():
           + struct.pack("<6f", 0.1, 0, 0, 0, 0.1, 0) + struct.pack("<2i", 1, 2) + b"A\0B\0")
     body = struct.pack("<i", 1) + struct.pack("<i", 1) + rb
     raw = struct.pack("<HH", 5, len(body)) + body
-    md = N.decode(raw, N.NATNET_4_0)
+    md = ND.decode(raw, N.NATNET_4_0)
     assert md.models[0].marker_names == ("A", "B") and md.models[0].marker_labels == (1, 2)
     with pytest.raises(N.NatNetError):
-        N.decode(raw, N.NATNET_3_0)
+        ND.decode(raw, N.NATNET_3_0)
     # 4.1 adds a byte count after the type; an unknown type is skipped by it
     body41 = (struct.pack("<i", 2) + struct.pack("<ii", 1, len(rb)) + rb
               + struct.pack("<ii", 77, 3) + b"xyz")
-    md41 = N.decode(struct.pack("<HH", 5, len(body41)) + body41, N.NATNET_4_1)
+    md41 = ND.decode(struct.pack("<HH", 5, len(body41)) + body41, N.NATNET_4_1)
     assert md41.rigid_body_ids() == {"quad": 1}
     assert md41.models[1] == N.UnknownDescription(77, b"xyz")
 
@@ -236,7 +238,7 @@ def test_all_description_types_round_trip(v):
         models.append(N.AssetDescription("asset", 1, 5, (rbd,),
                                          (N.MarkerDescription("m", 1, (0.0, 1.0, 0.0), 0.015625, 0),)))
     md = N.ModelDefinitions(tuple(models))
-    assert N.decode(N.encode(md, v), v) == md
+    assert ND.decode(NE.encode(md, v), v) == md
 
 
 # --- malformed packets raise typed errors -------------------------------------------------------------
@@ -247,34 +249,34 @@ def test_every_truncation_of_every_real_packet_raises_a_natnet_error():
         raw = packet(name)
         for n in range(len(raw)):
             with pytest.raises(N.NatNetError):
-                N.decode(raw[:n], N.NATNET_3_0)
+                ND.decode(raw[:n], N.NATNET_3_0)
             # header patched to the cut length: the payload itself is short
             cut = struct.pack("<HH", raw[0] | raw[1] << 8, max(0, n - 4)) + raw[4:n]
             # (a frame cut exactly before its 4-byte end-of-data tag is still a whole frame)
             if name == "modeldef_packet_v3.bin" or (
                     name == "mocapframe_packet_v3.bin" and n != len(raw) - 4):
                 with pytest.raises(N.NatNetError):
-                    N.decode(cut, N.NATNET_3_0)
+                    ND.decode(cut, N.NATNET_3_0)
 
 
 def test_typed_errors_for_unknown_id_version_and_bad_values():
     with pytest.raises(N.UnknownMessage):
-        N.decode(struct.pack("<HH", 55, 0))
+        ND.decode(struct.pack("<HH", 55, 0))
     with pytest.raises(N.UnsupportedVersion):
-        N.decode(packet("mocapframe_packet_v3.bin"), (2, 9))
+        ND.decode(packet("mocapframe_packet_v3.bin"), (2, 9))
     with pytest.raises(N.UnsupportedVersion):
-        N.decode(packet("mocapframe_packet_v3.bin"), (5, 0))
+        ND.decode(packet("mocapframe_packet_v3.bin"), (5, 0))
     with pytest.raises(N.InconsistentPacket):      # datagram longer than its header says
-        N.decode(packet("mocapframe_packet_v3.bin") + b"\0", N.NATNET_3_0)
+        ND.decode(packet("mocapframe_packet_v3.bin") + b"\0", N.NATNET_3_0)
     bad_q = N.FrameOfData(1, rigid_bodies=(N.RigidBody(1, (0, 0, 0), (0.0, 0.0, 0.0, 0.9)),))
     with pytest.raises(N.InconsistentPacket, match="quaternion norm"):
-        N.decode(N.encode(bad_q, N.NATNET_3_0), N.NATNET_3_0)
+        ND.decode(NE.encode(bad_q, N.NATNET_3_0), N.NATNET_3_0)
     nan_p = N.FrameOfData(1, rigid_bodies=(N.RigidBody(1, (float("nan"), 0, 0), (0, 0, 0, 1.0)),))
     with pytest.raises(N.InconsistentPacket, match="non-finite"):
-        N.decode(N.encode(nan_p, N.NATNET_4_1), N.NATNET_4_1)
+        ND.decode(NE.encode(nan_p, N.NATNET_4_1), N.NATNET_4_1)
     ticks = N.FrameOfData(1, mid_exposure_ticks=30, data_received_ticks=20, transmit_ticks=10)
     with pytest.raises(N.InconsistentPacket, match="out of order"):
-        N.decode(N.encode(ticks, N.NATNET_3_0), N.NATNET_3_0)
+        ND.decode(NE.encode(ticks, N.NATNET_3_0), N.NATNET_3_0)
 
 
 def test_small_messages_round_trip():
@@ -285,7 +287,7 @@ def test_small_messages_round_trip():
                 N.ConnectRequest("me", N.Version(4, 1), N.Version(4, 1), False, N.Version(3, 1)),
                 N.ServerInfo("Motive", N.Version(3, 1), N.Version(4, 1), 10_000_000, 1511, False,
                              "255.255.255.255")):
-        assert N.decode(N.encode(msg, v), v) == msg
+        assert ND.decode(NE.encode(msg, v), v) == msg
     assert N.Response.of_text("Bitstream,4.1").text == "Bitstream,4.1"
     assert N.Response.of_code(-1).code == -1
 
@@ -338,7 +340,7 @@ def test_models_changed_frame_triggers_a_new_model_request_and_new_id():
             srv.set_rigid_bodies({"other": 1, "ductopus": 5})
             frames = run_until(cl, srv, lambda f: any(x.body.id == 5 for x in f), send=lambda: (
                 srv.send_frame(next(n), 1.0, (0, 0, 0), (0, 0, 0, 1.0), True) and None,
-                srv.send_raw(N.encode(srv.build_frame(next(n), 1.0, (0, 0, 0), (0, 0, 0, 1.0),
+                srv.send_raw(NE.encode(srv.build_frame(next(n), 1.0, (0, 0, 0), (0, 0, 0, 1.0),
                                                       True, rigid_body_id=5), srv.version))))
             assert cl.stats.models_changed_events >= 1
             assert cl.stats.model_requests > requests
@@ -396,15 +398,15 @@ def test_server_answers_echo_bitstream_and_unknown_requests():
                 deadline = time.monotonic() + 2.0
                 while srv.poll(0.01) == 0 and time.monotonic() < deadline:
                     pass
-                return N.decode(s.recvfrom(65535)[0], srv.version)
+                return ND.decode(s.recvfrom(65535)[0], srv.version)
             t0 = srv.ticks_now()
-            echo = ask(N.encode(N.EchoRequest(42)))
+            echo = ask(NE.encode(N.EchoRequest(42)))
             assert echo.client_stamp == 42 and echo.server_ticks >= t0
-            assert ask(N.encode(N.Request("Bitstream"))).text == "Bitstream,4.1"
-            ask(N.encode(N.ConnectRequest()))
-            assert ask(N.encode(N.Request("Bitstream,3.0"))).code == 0 and srv.version == N.NATNET_3_0
-            assert ask(N.encode(N.Request("Bitstream,9.9"))).code == -1
-            assert ask(N.encode(N.Request("NoSuchCommand"))) == N.Empty(
+            assert ask(NE.encode(N.Request("Bitstream"))).text == "Bitstream,4.1"
+            ask(NE.encode(N.ConnectRequest()))
+            assert ask(NE.encode(N.Request("Bitstream,3.0"))).code == 0 and srv.version == N.NATNET_3_0
+            assert ask(NE.encode(N.Request("Bitstream,9.9"))).code == -1
+            assert ask(NE.encode(N.Request("NoSuchCommand"))) == N.Empty(
                 N.MessageId.UNRECOGNIZED_REQUEST)
             s.sendto(b"\x07\x00\xff\xff garbage", ("127.0.0.1", srv.command_port))
             deadline = time.monotonic() + 2.0
@@ -424,14 +426,14 @@ def test_client_counts_datagrams_the_kernel_dropped():
             run_until(cl, srv, lambda f: cl.connected)
             tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             for _ in range(3000):          # far more than a 64 KiB buffer holds, unread
-                tx.sendto(N.empty(N.MessageId.KEEP_ALIVE), cl.local_address)
+                tx.sendto(NE.empty(N.MessageId.KEEP_ALIVE), cl.local_address)
             before = cl.stats.packets
             n = -1
             while cl.stats.packets != n:            # drain what the buffer held
                 n = cl.stats.packets
                 cl.poll(0.05)
             # the kernel stamps the running drop count on datagrams queued after the drops
-            tx.sendto(N.empty(N.MessageId.KEEP_ALIVE), cl.local_address)
+            tx.sendto(NE.empty(N.MessageId.KEEP_ALIVE), cl.local_address)
             tx.close()
             deadline = time.monotonic() + 2.0
             while cl.stats.kernel_drops == 0 and time.monotonic() < deadline:
@@ -446,15 +448,15 @@ def test_4_0_frame_with_or_without_precision_timestamp_decodes():
     f = N.FrameOfData(5, rigid_bodies=(N.RigidBody(1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0, 1.0)),),
                       timestamp_s=1.5, mid_exposure_ticks=10, data_received_ticks=20,
                       transmit_ticks=30, precision_timestamp_s=7, precision_timestamp_frac=9)
-    plain = N.encode(f, N.NATNET_4_0)                  # as the protocol description has it
-    got = N.decode(plain, N.NATNET_4_0)
+    plain = NE.encode(f, N.NATNET_4_0)                  # as the protocol description has it
+    got = ND.decode(plain, N.NATNET_4_0)
     assert got.rigid_bodies == f.rigid_bodies and got.precision_timestamp_s == 0
     # the same frame with the precision timestamp after the ticks, as some 4.0 servers send
     body = plain[4:]
     cut = len(body) - 6                                # params (2) + end tag (4)
     with_prec = body[:cut] + struct.pack("<II", 7, 9) + body[cut:]
-    got = N.decode(struct.pack("<HH", 7, len(with_prec)) + with_prec, N.NATNET_4_0)
+    got = ND.decode(struct.pack("<HH", 7, len(with_prec)) + with_prec, N.NATNET_4_0)
     assert (got.precision_timestamp_s, got.precision_timestamp_frac) == (7, 9)
     assert got.rigid_bodies == f.rigid_bodies and got.transmit_ticks == 30
     with pytest.raises(N.InconsistentPacket):          # 3.x never has it
-        N.decode(struct.pack("<HH", 7, len(with_prec)) + with_prec, N.NATNET_3_1)
+        ND.decode(struct.pack("<HH", 7, len(with_prec)) + with_prec, N.NATNET_3_1)

@@ -25,7 +25,9 @@ from test_mocap_process import (
 )
 
 from ductopus_ros import names
-from ductopus_ros.core.mocap import natnet as N
+from ductopus_ros.core.mocap import natnet_decode as ND
+from ductopus_ros.core.mocap import natnet_encode as NE
+from ductopus_ros.core.mocap import natnet_messages as N
 from ductopus_ros.core.mocap.mocap_ingest import ned_to_motive
 from ductopus_ros.core.util import frames as F
 
@@ -59,18 +61,18 @@ def seed_packets(body_id: int = 1) -> list[tuple[bytes, N.Version]]:
                 timestamp_s=fn / RATE_HZ, mid_exposure_ticks=10 ** 9 + fn * 83_333,
                 data_received_ticks=10 ** 9 + fn * 83_333 + 20_000,
                 transmit_ticks=10 ** 9 + fn * 83_333 + 30_000)
-            seeds.append((N.encode(f, v), v))
+            seeds.append((NE.encode(f, v), v))
         md = N.ModelDefinitions((
             N.RigidBodyDescription("ductopus", body_id, -1, (0, 0, 0), ((0.1, 0, 0),) * 3,
                                    (1, 2, 3), ("a", "b", "c") if v.rigid_body_marker_names else ()),
             N.MarkerSetDescription("ductopus", ("a", "b", "c")),
             N.CameraDescription("cam1", (1, 2, 3), (0, 0, 0, 1.0))))
-        seeds.append((N.encode(md, v), v))
-        seeds.append((N.encode(N.ServerInfo("Motive", N.Version(3, 1), v, 10_000_000, 1511,
+        seeds.append((NE.encode(md, v), v))
+        seeds.append((NE.encode(N.ServerInfo("Motive", N.Version(3, 1), v, 10_000_000, 1511,
                                             True, "239.255.42.99"), v), v))
     for msg in (N.EchoResponse(5, 6), N.Response.of_text("Bitstream,4.1"), N.MessageString("x"),
                 N.Empty(N.MessageId.KEEP_ALIVE), N.ConnectRequest()):
-        seeds.append((N.encode(msg), N.NATNET_4_1))
+        seeds.append((NE.encode(msg), N.NATNET_4_1))
     return seeds
 
 
@@ -134,8 +136,8 @@ def mutate(rng: random.Random, seeds: list[tuple[bytes, N.Version]]) -> Iterator
 
 def classify(data: bytes, v: N.Version) -> N.Message:
     """What a receiver does: frames are decoded lean (as the client does), the rest fully."""
-    msg_id, _ = N.split_header(data)
-    return N.decode(data, v, full=msg_id != N.MessageId.FRAME_OF_DATA)
+    msg_id, _ = ND.split_header(data)
+    return ND.decode(data, v, full=msg_id != N.MessageId.FRAME_OF_DATA)
 
 
 def test_codec_survives_100k_mutated_and_random_packets():

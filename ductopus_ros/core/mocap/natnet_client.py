@@ -30,7 +30,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-from . import natnet as N
+from . import natnet_decode as ND
+from . import natnet_encode as NE
+from . import natnet_messages as N
 
 #: Linux: ask the kernel for the count of datagrams it dropped on a full receive buffer, and
 #: for each datagram's arrival time (CLOCK_REALTIME, the clock of time.time()).
@@ -194,7 +196,7 @@ class NatNetClient:
             self.stats.socket_errors += 1
 
     def send_keepalive(self) -> None:
-        self._send(N.empty(N.MessageId.KEEP_ALIVE))
+        self._send(NE.empty(N.MessageId.KEEP_ALIVE))
         self.stats.keepalives_sent += 1
 
     def request_models(self) -> None:
@@ -208,7 +210,7 @@ class NatNetClient:
         cfg = self.config
         if self.server_info is None:
             if now >= self._next_connect:
-                self._send(N.encode(N.ConnectRequest("NatNetLib", N.Version(4, 1),
+                self._send(NE.encode(N.ConnectRequest("NatNetLib", N.Version(4, 1),
                                                      N.Version(4, 1)), N.NATNET_3_0))
                 self.stats.connects_sent += 1
                 self._next_connect = now + cfg.connect_retry_s
@@ -216,7 +218,7 @@ class NatNetClient:
         due = [now + 3600.0]
         if self._want_models:
             if now >= self._next_models:
-                self._send(N.empty(N.MessageId.REQUEST_MODEL_DEF))
+                self._send(NE.empty(N.MessageId.REQUEST_MODEL_DEF))
                 self.stats.model_requests += 1
                 self._next_models = now + cfg.model_request_retry_s
             due.append(self._next_models)
@@ -231,7 +233,7 @@ class NatNetClient:
                 self._echo_sent[stamp] = now
                 if len(self._echo_sent) > 16:
                     self._echo_sent.pop(next(iter(self._echo_sent)))
-                self._send(N.encode(N.EchoRequest(stamp)))
+                self._send(NE.encode(N.EchoRequest(stamp)))
                 self.stats.echoes_sent += 1
                 self._next_echo = now + cfg.echo_period_s
             due.append(self._next_echo)
@@ -283,14 +285,14 @@ class NatNetClient:
             st.foreign_packets += 1
             return None
         try:
-            msg_id, _ = N.split_header(data)
+            msg_id, _ = ND.split_header(data)
             if msg_id == N.MessageId.FRAME_OF_DATA:
                 if self.version is None:
                     st.frames_before_server_info += 1
                     return None
-                frame = N.decode(data, self.version, full=False)
+                frame = ND.decode(data, self.version, full=False)
             else:
-                msg = N.decode(data, self.version or N.NATNET_3_0)
+                msg = ND.decode(data, self.version or N.NATNET_3_0)
         except N.NatNetError as exc:
             st.count_error(exc)
             return None
@@ -379,7 +381,7 @@ class NatNetClient:
 
     def close(self) -> None:
         if self.server_info is not None:
-            self._send(N.empty(N.MessageId.DISCONNECT))
+            self._send(NE.empty(N.MessageId.DISCONNECT))
         for s in self._sockets:
             try:
                 s.close()

@@ -1,6 +1,7 @@
 """A Motive emulator: the NatNet server side, on real UDP sockets, for the simulator and tests.
 
-It does on the wire what OptiTrack Motive does (NatNet protocol description; see core/mocap/natnet.py):
+It does on the wire what OptiTrack Motive does (NatNet protocol description; see
+core/mocap/natnet_messages.py):
 
 * a **command socket** (Motive's port 1510) answers CONNECT and DISCOVERY with SERVER_INFO,
   REQUEST_MODEL_DEF with MODEL_DEF, ECHO_REQUEST with ECHO_RESPONSE (the client's stamp plus this
@@ -29,7 +30,9 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
-from ..mocap import natnet as N
+from ..mocap import natnet_decode as ND
+from ..mocap import natnet_encode as NE
+from ..mocap import natnet_messages as N
 
 #: Marker layout of the emulated rigid body (body frame of the rigid body in Motive, m):
 #: four markers on the duct rim, asymmetric so a real Motive could solve it.
@@ -204,18 +207,18 @@ class MotiveServer:
         self.stats.commands_received += 1
         rx_ticks = self.ticks_now()
         try:
-            msg = N.decode(data, self.version)
+            msg = ND.decode(data, self.version)
         except N.NatNetError:
             self.stats.bad_commands += 1
             return
         if isinstance(msg, N.ConnectRequest):
             if self.multicast_address is None:
                 self.clients[addr] = self._clock()
-            self._reply(N.encode(self.server_info(), self.version), addr)
+            self._reply(NE.encode(self.server_info(), self.version), addr)
             return
         if isinstance(msg, N.EchoRequest):
             self._touch(addr)
-            self._reply(N.encode(N.EchoResponse(msg.client_stamp, rx_ticks), self.version), addr)
+            self._reply(NE.encode(N.EchoResponse(msg.client_stamp, rx_ticks), self.version), addr)
             return
         if isinstance(msg, N.Request):
             self._touch(addr)
@@ -227,7 +230,7 @@ class MotiveServer:
                 self._touch(addr)
             elif mid == N.MessageId.REQUEST_MODEL_DEF:
                 self._touch(addr)
-                self._reply(N.encode(self.model_definitions(), self.version), addr)
+                self._reply(NE.encode(self.model_definitions(), self.version), addr)
             elif mid == N.MessageId.REQUEST_FRAME_OF_DATA:
                 self._touch(addr)
                 if self._last_frame is not None:
@@ -235,10 +238,10 @@ class MotiveServer:
             elif mid == N.MessageId.DISCONNECT:
                 self.clients.pop(addr, None)
             else:
-                self._reply(N.empty(N.MessageId.UNRECOGNIZED_REQUEST), addr)
+                self._reply(NE.empty(N.MessageId.UNRECOGNIZED_REQUEST), addr)
             return
         # server-to-client messages sent to a server: not a request Motive answers
-        self._reply(N.empty(N.MessageId.UNRECOGNIZED_REQUEST), addr)
+        self._reply(NE.empty(N.MessageId.UNRECOGNIZED_REQUEST), addr)
 
     def _touch(self, addr: tuple[str, int]) -> None:
         if addr in self.clients:
@@ -249,22 +252,22 @@ class MotiveServer:
         verb = parts[0].strip()
         if verb == "Bitstream":
             if len(parts) == 1:
-                return N.encode(N.Response.of_text(
+                return NE.encode(N.Response.of_text(
                     f"Bitstream,{self.version.major}.{self.version.minor}"), self.version)
             try:
                 nums = [int(p) for p in parts[1].strip().split(".")]
                 new = N.check_version(nums)
             except (ValueError, N.NatNetError):
-                return N.encode(N.Response.of_code(-1), self.version)
+                return NE.encode(N.Response.of_code(-1), self.version)
             if self.multicast_address is not None:
-                return N.encode(N.Response.of_code(-1), self.version)  # Motive: unicast only
+                return NE.encode(N.Response.of_code(-1), self.version)  # Motive: unicast only
             self.version = new
-            return N.encode(N.Response.of_code(0), self.version)
+            return NE.encode(N.Response.of_code(0), self.version)
         if verb == "FrameRate":
-            return N.encode(N.Response(struct.pack("<f", self.frame_rate_hz)), self.version)
+            return NE.encode(N.Response(struct.pack("<f", self.frame_rate_hz)), self.version)
         if verb in ("TimelinePlay", "TimelineStop", "SetPlaybackCurrentFrame", "LiveMode"):
-            return N.encode(N.Response.of_code(0), self.version)
-        return N.empty(N.MessageId.UNRECOGNIZED_REQUEST)
+            return NE.encode(N.Response.of_code(0), self.version)
+        return NE.empty(N.MessageId.UNRECOGNIZED_REQUEST)
 
     # --- data channel -----------------------------------------------------------------------
     def build_frame(self, frame_number: int, timestamp_s: float, position_m: Sequence[float],
@@ -319,7 +322,7 @@ class MotiveServer:
         frame = self.build_frame(frame_number, timestamp_s, position_m, quat_xyzw, tracking_valid,
                                  mean_error_m, mid_exposure_ticks, data_received_ticks,
                                  transmit_ticks, models_changed, None, exposure_delay_s)
-        packet = N.encode(frame, self.version)
+        packet = NE.encode(frame, self.version)
         self._last_frame = packet
         self.stats.frames_sent += 1
         return self.send_raw(packet)
