@@ -24,7 +24,10 @@ from std_srvs.srv import Trigger
 
 from ductopus_ros import names
 from ductopus_ros.core.recording import msg_definitions as md
-from ductopus_ros.core.recording import rosbag2 as rb
+from ductopus_ros.core.recording.mcap_scan import scan_mcap
+from ductopus_ros.core.recording.metadata import TopicInfo, read_metadata
+from ductopus_ros.core.recording.qos import QosProfile
+from ductopus_ros.core.recording.writer import BagWriter
 from harness import LIB, NodeProcess, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -134,7 +137,7 @@ def test_recording_live_publishers_reads_back_in_both_readers(peer, procs, tmp_p
     seq = [d.sequence_count for d in by_topic["/" + names.ESO]]
     assert seq == list(range(seq[0], seq[0] + n)) and seq[0] > 0
     assert all(d.publish_time_ns <= d.log_time_ns for d in decoded)
-    meta = rb.read_metadata(bag)
+    meta = read_metadata(bag)
     assert meta["version"] == 9 and meta["message_count"] == sum(counts.values())
 
 
@@ -171,7 +174,7 @@ def test_records_5000_msgs_per_s_over_10_topics_without_loss(peer, procs, tmp_pa
     assert sorted(seqs) == topics
     for t in topics:
         assert seqs[t] == list(range(sent)), f"{t}: lost {sent - len(set(seqs[t]))}"
-    meta = rb.read_metadata(bag)
+    meta = read_metadata(bag)
     assert len(meta["relative_file_paths"]) >= 3
     assert meta["relative_file_paths"] == [f"bag_{i}.mcap" for i in range(len(meta["files"]))]
     assert sum(f["message_count"] for f in meta["files"]) == 10 * sent
@@ -193,7 +196,7 @@ def test_kill9_then_recover_keeps_everything_up_to_last_chunk(peer, procs, tmp_p
     t_start = time.monotonic()
     mcap = bag / "bag_0.mcap"
     # kill once at least 3 chunks are on disk (each ~0.2 s of data)
-    wait_until(lambda: mcap.exists() and len(rb.scan_mcap(mcap).messages) >= 600, 20,
+    wait_until(lambda: mcap.exists() and len(scan_mcap(mcap).messages) >= 600, 20,
                what="three chunks on disk")
     pub_running_at_kill = pub.poll() is None
     rec.kill9()
@@ -203,7 +206,7 @@ def test_kill9_then_recover_keeps_everything_up_to_last_chunk(peer, procs, tmp_p
     assert not (bag / "metadata.yaml").exists()
     with pytest.raises(FileNotFoundError, match="metadata"):
         Rosbag2Reader(bag).open()
-    on_disk = len(rb.scan_mcap(mcap).messages)
+    on_disk = len(scan_mcap(mcap).messages)
     out = subprocess.run([str(LIB / "bag_recover"), str(bag), "--quiet"], capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 0, out.stderr
@@ -221,15 +224,15 @@ def test_kill9_then_recover_keeps_everything_up_to_last_chunk(peer, procs, tmp_p
 
 def _write_replay_bag(path: Path, duration_s: float) -> tuple[Path, int]:
     t0 = 1_700_000_000_000_000_000
-    with rb.BagWriter(path) as w:
+    with BagWriter(path) as w:
         for name, ty, qos in (
                 (names.STATE, "ductopus_interfaces/msg/AttitudeState", names.QOS_STREAM),
                 (names.SETPOINT, "ductopus_interfaces/msg/AttitudeSetpoint", names.QOS_RELIABLE),
                 (names.SLOT_STATE, "ductopus_interfaces/msg/SlotArray", names.QOS_LATCHED)):
             rel = "best_effort" if qos.reliability == ReliabilityPolicy.BEST_EFFORT else "reliable"
             dur = "transient_local" if qos.durability.name == "TRANSIENT_LOCAL" else "volatile"
-            w.add_topic(rb.TopicInfo("/" + name, ty, md.concatenated_definition(ty),
-                                     (rb.QosProfile(depth=qos.depth, reliability=rel, durability=dur),),
+            w.add_topic(TopicInfo("/" + name, ty, md.concatenated_definition(ty),
+                                     (QosProfile(depth=qos.depth, reliability=rel, durability=dur),),
                                      md.type_description_hash(ty)))
         for k in range(int(duration_s * 200)):
             t = t0 + k * 5_000_000

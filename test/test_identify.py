@@ -251,7 +251,7 @@ def test_settle_window_drops_transients(base_log):
 
 
 def test_truncated_bag_is_an_input_error_and_fits_after_bag_recover(tmp_path, capsys, base_log):
-    from ductopus_ros.core.recording.rosbag2 import recover_bag
+    from ductopus_ros.core.recording.recovery import recover_bag
 
     bag = tmp_path / "killed"
     rig_data.write_bag(base_log, bag, tool.COMMAND_TOPIC, tool.WRENCH_TOPIC)

@@ -22,7 +22,9 @@ from rclpy.serialization import serialize_message
 
 from ductopus_ros import names
 from ductopus_ros.core.recording import msg_definitions as md
-from ductopus_ros.core.recording import rosbag2 as rb
+from ductopus_ros.core.recording.metadata import BagError, TopicInfo
+from ductopus_ros.core.recording.qos import QosProfile
+from ductopus_ros.core.recording.writer import BagWriter
 from ductopus_ros.tools import plot_bag
 
 RATE_HZ = 100.0
@@ -48,10 +50,10 @@ def make_flight_bag(path: Path, namespace: str = "") -> Path:
              names.ACTUATORS: "ductopus_interfaces/msg/ActuatorCommand",
              names.SLOT_STATE: "ductopus_interfaces/msg/SlotArray",
              names.SIM_LOADS: "ductopus_interfaces/msg/SlotArray"}
-    w = rb.BagWriter(path)
+    w = BagWriter(path)
     for n, ty in types.items():
-        w.add_topic(rb.TopicInfo(topic(n), ty, md.concatenated_definition(ty),
-                                 (rb.QosProfile(),), md.type_description_hash(ty)))
+        w.add_topic(TopicInfo(topic(n), ty, md.concatenated_definition(ty),
+                                 (QosProfile(),), md.type_description_hash(ty)))
     t0 = 1_700_000_000_000_000_000
     n = int(DURATION_S * RATE_HZ)
     last_load = None
@@ -144,10 +146,10 @@ def test_stages_json_from_scenario_runner_overrides_events(flight_bag: Path, tmp
                                                                   data.start_ns))
     assert late[0].rms_deg["roll"] == pytest.approx(math.degrees(ROLL_ERR[4]) / math.sqrt(2), rel=0.01)
     (tmp_path / "bad.json").write_text(json.dumps([{"name": "x", "start": 5, "end": 1}]))
-    with pytest.raises(rb.BagError, match="ends"):
+    with pytest.raises(BagError, match="ends"):
         plot_bag.stages_from_json(tmp_path / "bad.json", data.start_ns)
     (tmp_path / "worse.json").write_text("{not json")
-    with pytest.raises(rb.BagError, match="cannot read stages"):
+    with pytest.raises(BagError, match="cannot read stages"):
         plot_bag.stages_from_json(tmp_path / "worse.json", data.start_ns)
 
 
@@ -162,7 +164,7 @@ def test_cli_prints_metrics_and_reports_missing_topics(flight_bag: Path, tmp_pat
     saved = json.loads((tmp_path / "cli" / "metrics.json").read_text())
     assert saved["files"] == [] and len(saved["stages"]) == 5   # --metrics-only: no figures
     # a bag without the state topic: exit 2 and a message naming the topic and the bag's topics
-    w = rb.BagWriter(tmp_path / "empty")
+    w = BagWriter(tmp_path / "empty")
     w.close()
     bad = subprocess.run([*exe, str(tmp_path / "empty"), "--quiet"], capture_output=True,
                          text=True, timeout=60)
@@ -171,7 +173,7 @@ def test_cli_prints_metrics_and_reports_missing_topics(flight_bag: Path, tmp_pat
 
 def test_namespaced_flight_is_read_with_namespace_option(tmp_path: Path) -> None:
     bag = make_flight_bag(tmp_path / "ns", namespace="/ductopus1")
-    with pytest.raises(rb.BagError, match="no /state"):
+    with pytest.raises(BagError, match="no /state"):
         plot_bag.load_flight(bag, progress=False)
     data = plot_bag.load_flight(bag, namespace="/ductopus1", progress=False)
     assert len(data.state) == int(DURATION_S * RATE_HZ)

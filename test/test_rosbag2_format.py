@@ -1,4 +1,4 @@
-"""rosbag2 MCAP bags written by ductopus_ros.core.recording.rosbag2, read back by independent readers
+"""rosbag2 MCAP bags written by ductopus_ros.core.recording.writer, read back by independent readers
 (rosbags as a bag directory, mcap + mcap-ros2-support), in Jazzy's exact form; recovery of
 truncated files; clear errors for empty and corrupt ones."""
 from __future__ import annotations
@@ -21,7 +21,12 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from std_msgs.msg import UInt64
 
 from ductopus_ros.core.recording import msg_definitions as md
-from ductopus_ros.core.recording import rosbag2 as rb
+from ductopus_ros.core.recording.mcap_scan import scan_mcap
+from ductopus_ros.core.recording.metadata import BagError, TopicInfo, parse_qos_yaml, qos_yaml, read_metadata
+from ductopus_ros.core.recording.qos import QosProfile, QosTime
+from ductopus_ros.core.recording.reader import BagReader
+from ductopus_ros.core.recording.recovery import recover_bag
+from ductopus_ros.core.recording.writer import BagWriter, WriterOptions
 
 STATE_T = "ductopus_interfaces/msg/AttitudeState"
 SLOTS_T = "ductopus_interfaces/msg/SlotArray"
@@ -29,19 +34,19 @@ U64_T = "std_msgs/msg/UInt64"
 T0 = 1_750_000_000_000_000_000
 ROOT = Path(__file__).resolve().parents[1]
 
-BEST_EFFORT = rb.QosProfile(history="unknown", depth=0, reliability="best_effort",
-                            durability="volatile", deadline=rb.QosTime(), lifespan=rb.QosTime(),
-                            liveliness="automatic", liveliness_lease_duration=rb.QosTime())
-LATCHED = rb.QosProfile(depth=1, reliability="reliable", durability="transient_local")
+BEST_EFFORT = QosProfile(history="unknown", depth=0, reliability="best_effort",
+                            durability="volatile", deadline=QosTime(), lifespan=QosTime(),
+                            liveliness="automatic", liveliness_lease_duration=QosTime())
+LATCHED = QosProfile(depth=1, reliability="reliable", durability="transient_local")
 
 
-def topic(name: str, type_name: str, *qos: rb.QosProfile) -> rb.TopicInfo:
-    return rb.TopicInfo(name, type_name, md.concatenated_definition(type_name), tuple(qos),
+def topic(name: str, type_name: str, *qos: QosProfile) -> TopicInfo:
+    return TopicInfo(name, type_name, md.concatenated_definition(type_name), tuple(qos),
                         md.type_description_hash(type_name))
 
 
 def write_flight(path: Path, n: int = 300, **opts) -> Path:
-    with rb.BagWriter(path, rb.WriterOptions(**opts)) as w:
+    with BagWriter(path, WriterOptions(**opts)) as w:
         w.add_topic(topic("/state", STATE_T, BEST_EFFORT))
         w.add_topic(topic("/slots/state", SLOTS_T, LATCHED))
         for k in range(n):
@@ -182,7 +187,7 @@ def test_mcap_ros2_decoder_reads_every_message_with_values(tmp_path: Path) -> No
 def test_split_by_size_and_duration_keeps_every_message_in_order(tmp_path: Path) -> None:
     bag = write_flight(tmp_path / "sized", n=3000, max_bag_size_bytes=100_000,
                        chunk_size_bytes=16_384)
-    info = rb.read_metadata(bag)
+    info = read_metadata(bag)
     assert len(info["relative_file_paths"]) >= 3
     assert info["relative_file_paths"] == [f"sized_{i}.mcap" for i in range(len(info["files"]))]
     assert sum(f["message_count"] for f in info["files"]) == info["message_count"] == 3030
@@ -193,7 +198,7 @@ def test_split_by_size_and_duration_keeps_every_message_in_order(tmp_path: Path)
     # duration split with an injected clock: 1 s per message (t = 1, 2, ...), a new file 10 s
     # after the first message of the current one, as rosbag2 counts it
     clock = iter(range(1, 100)).__next__
-    w = rb.BagWriter(tmp_path / "timed", rb.WriterOptions(max_bag_duration_s=10.0), clock=clock)
+    w = BagWriter(tmp_path / "timed", WriterOptions(max_bag_duration_s=10.0), clock=clock)
     w.add_topic(topic("/n", U64_T, LATCHED))
     for k in range(35):
         w.write("/n", T0 + k, serialize_message(UInt64(data=k)))
@@ -204,10 +209,10 @@ def test_split_by_size_and_duration_keeps_every_message_in_order(tmp_path: Path)
     assert values == list(range(35))
 
 
-def _write_until_killed(path: Path, n: int, flush_every: int) -> tuple[rb.BagWriter, list[int]]:
+def _write_until_killed(path: Path, n: int, flush_every: int) -> tuple[BagWriter, list[int]]:
     """Write n messages, closing a chunk every flush_every; return the file size after each
     chunk (what is on disk for sure) — the writer is then abandoned, as by kill -9."""
-    w = rb.BagWriter(path, rb.WriterOptions(chunk_size_bytes=1 << 24, chunk_max_age_s=3600))
+    w = BagWriter(path, WriterOptions(chunk_size_bytes=1 << 24, chunk_max_age_s=3600))
     w.add_topic(topic("/n", U64_T, LATCHED))
     sizes = []
     for k in range(n):
@@ -228,7 +233,7 @@ def test_truncated_file_recovers_every_complete_chunk(tmp_path: Path, cut_into_c
     assert not (bag / "metadata.yaml").exists()
     with pytest.raises(FileNotFoundError, match="metadata"):
         Rosbag2Reader(bag).open()
-    report = rb.recover_bag(bag)
+    report = recover_bag(bag)
     assert report.messages_kept == 700 and report.per_topic == {"/n": 700}
     assert report.files_rewritten == ("crash_0.mcap",)
     assert (bag / "crash_0.mcap.truncated").stat().st_size == cut
@@ -236,12 +241,12 @@ def test_truncated_file_recovers_every_complete_chunk(tmp_path: Path, cut_into_c
         values = [r.deserialize(raw, c.msgtype).data for c, t, raw in r.messages()]
     assert values == list(range(700))
     assert [m.ros_msg.data for m in read_ros2_messages(str(mcap))] == list(range(700))
-    assert rb.read_metadata(bag)["message_count"] == 700
+    assert read_metadata(bag)["message_count"] == 700
 
 
 def test_chunk_is_on_disk_within_max_age_without_close(tmp_path: Path) -> None:
     now = [0.0]
-    w = rb.BagWriter(tmp_path / "age", rb.WriterOptions(chunk_max_age_s=0.5), clock=lambda: now[0])
+    w = BagWriter(tmp_path / "age", WriterOptions(chunk_max_age_s=0.5), clock=lambda: now[0])
     w.add_topic(topic("/n", U64_T, LATCHED))
     start = w.current_path.stat().st_size
     for k in range(40):                          # 40 messages over 0.39 s: chunk still open
@@ -250,7 +255,7 @@ def test_chunk_is_on_disk_within_max_age_without_close(tmp_path: Path) -> None:
     assert w.current_path.stat().st_size == start
     now[0] = 0.6                                 # idle timer tick past the age: chunk written
     w.poll()
-    res = rb.scan_mcap(w.current_path)
+    res = scan_mcap(w.current_path)
     assert len(res.messages) == 40 and res.chunks_ok == 1 and not res.complete
 
 
@@ -258,22 +263,22 @@ def test_empty_and_corrupt_files_give_clear_errors(tmp_path: Path) -> None:
     empty = tmp_path / "empty"
     empty.mkdir()
     (empty / "empty_0.mcap").write_bytes(b"")
-    with pytest.raises(rb.BagError, match="empty"):
-        rb.recover_bag(empty)
+    with pytest.raises(BagError, match="empty"):
+        recover_bag(empty)
     junk = tmp_path / "junk"
     junk.mkdir()
     (junk / "junk_0.mcap").write_bytes(b"this is not a bag" * 10)
-    with pytest.raises(rb.BagError, match="not an MCAP file"):
-        rb.recover_bag(junk)
-    with pytest.raises(rb.BagError, match="no .mcap file"):
-        rb.recover_bag(tmp_path)
+    with pytest.raises(BagError, match="not an MCAP file"):
+        recover_bag(junk)
+    with pytest.raises(BagError, match="no .mcap file"):
+        recover_bag(tmp_path)
     # a chunk with a flipped byte fails its CRC: the scan keeps what came before and says why
     bag = tmp_path / "flip"
     w, sizes = _write_until_killed(bag, 300, 100)
     data = bytearray(w.current_path.read_bytes())
     data[sizes[1] + 200] ^= 0xFF
     w.current_path.write_bytes(bytes(data))
-    report = rb.recover_bag(bag, keep_backup=False)
+    report = recover_bag(bag, keep_backup=False)
     assert report.messages_kept == 200 and report.chunks_dropped == 1
     assert any("CRC" in p or "damaged" in p for p in report.problems)
     # the CLI: exit 2 and the reason on stderr, no traceback
@@ -287,27 +292,27 @@ def test_empty_and_corrupt_files_give_clear_errors(tmp_path: Path) -> None:
 def test_reader_refuses_truncated_file_with_hint_and_reads_bare_mcap(tmp_path: Path) -> None:
     bag = tmp_path / "t"
     w, sizes = _write_until_killed(bag, 200, 100)
-    with pytest.raises(rb.BagError, match="bag_recover"):
-        rb.BagReader(bag)
-    rb.recover_bag(bag)
-    reader = rb.BagReader(bag / "t_0.mcap")
+    with pytest.raises(BagError, match="bag_recover"):
+        BagReader(bag)
+    recover_bag(bag)
+    reader = BagReader(bag / "t_0.mcap")
     assert reader.message_counts() == {"/n": 200}
     assert [m.log_time_ns for m in reader.messages()][:2] == [T0, T0 + 1000]
 
 
 def test_qos_profiles_of_older_metadata_versions_parse_to_names() -> None:
     # version <= 8 stored the rmw enum integers, and Foxy-era Fast DDS "infinite" durations
-    old = rb.QosProfile.from_dict({"history": 3, "depth": 0, "reliability": 2, "durability": 1,
+    old = QosProfile.from_dict({"history": 3, "depth": 0, "reliability": 2, "durability": 1,
                                    "deadline": {"sec": 2147483647, "nsec": 4294967295},
                                    "lifespan": {"sec": 0, "nsec": 0}, "liveliness": 1,
                                    "liveliness_lease_duration": {"sec": 2147483647, "nsec": 4294967295},
                                    "avoid_ros_namespace_conventions": False})
     assert (old.history, old.reliability, old.durability, old.liveliness) == (
         "unknown", "best_effort", "transient_local", "automatic")
-    assert old.deadline == rb.QosTime() and old.lifespan == rb.QosTime(0, 0)
-    assert rb.parse_qos_yaml(rb.qos_yaml([old])) == [old]
+    assert old.deadline == QosTime() and old.lifespan == QosTime(0, 0)
+    assert parse_qos_yaml(qos_yaml([old])) == [old]
     with pytest.raises(ValueError, match="reliability"):
-        rb.QosProfile(reliability="sometimes")
+        QosProfile(reliability="sometimes")
 
 
 def test_definitions_resolve_same_package_and_nested_types() -> None:

@@ -32,7 +32,9 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from ductopus_ros import names
-from ductopus_ros.core.recording import rosbag2 as rb
+from ductopus_ros.core.recording.metadata import BagError
+from ductopus_ros.core.recording.qos import QosProfile
+from ductopus_ros.core.recording.reader import BagReader
 from ductopus_ros.nodes.bag_record import load_qos_overrides, message_class, profile_of
 
 
@@ -68,13 +70,13 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     return a
 
 
-def offer_for_replay(offers: Sequence[rb.QosProfile]) -> QoSProfile:
+def offer_for_replay(offers: Sequence[QosProfile]) -> QoSProfile:
     """rosbag2's adapt_offer_to_recorded_offers: one agreed offer, or the default profile."""
     if not offers:
         return QoSProfile(depth=10)
     first = offers[0]
 
-    def compat(q: rb.QosProfile) -> tuple:
+    def compat(q: QosProfile) -> tuple:
         return (q.reliability, q.durability, q.deadline, q.liveliness, q.liveliness_lease_duration)
 
     if all(compat(q) == compat(first) for q in offers):
@@ -88,7 +90,7 @@ class BagPlayer(Node):
         from std_srvs.srv import Trigger
 
         self.args = args
-        self.reader = rb.BagReader(args.bag)
+        self.reader = BagReader(args.bag)
         remap = {}
         for r in args.remap:
             src, dst = r.split(":=", 1)
@@ -291,7 +293,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = ros
     from ductopus_ros import node_util
 
-    return node_util.run(lambda: BagPlayer(args), args=argv, startup_errors=(rb.BagError,))
+    return node_util.run(lambda: BagPlayer(args), args=argv, startup_errors=(BagError,))
 
 
 if __name__ == "__main__":

@@ -13,7 +13,8 @@ serialized CDR bytes go to the file untouched) with a QoS adapted to its publish
 does: reliable only if every publisher is reliable, transient local only if every publisher is.
 Log time is the receive time, publish time the DDS source timestamp. Ctrl-C (SIGINT) or SIGTERM
 finish the file (summary, indexes) and ``metadata.yaml``; after a ``kill -9``, ``bag_recover``
-rebuilds the bag from the chunks already on disk. The core is :mod:`ductopus_ros.core.recording.rosbag2`.
+rebuilds the bag from the chunks already on disk. The core is :mod:`ductopus_ros.core.recording.writer`
+(QoS records in ``core.recording.qos``).
 """
 from __future__ import annotations
 
@@ -37,7 +38,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProf
 from rclpy.utilities import remove_ros_args
 
 from ductopus_ros.core.recording import msg_definitions as md
-from ductopus_ros.core.recording import rosbag2 as rb
+from ductopus_ros.core.recording.metadata import BagError, TopicInfo
+from ductopus_ros.core.recording.qos import INFINITE_NSEC, INFINITE_SEC, QosProfile, QosTime
+from ductopus_ros.core.recording.writer import BagWriter, WriterOptions
 from ductopus_ros.lean_executor import mark_polled
 
 PRESETS = {"none": "none", "fastwrite": "none", "zstd_fast": "zstd", "zstd_small": "zstd",
@@ -66,24 +69,24 @@ def _ns(d: Any) -> int:
         return 0
 
 
-def record_of(q: QoSProfile) -> rb.QosProfile:
+def record_of(q: QoSProfile) -> QosProfile:
     """An rclpy QoS profile (e.g. a publisher's, from graph discovery) as rosbag2 stores it."""
-    return rb.QosProfile(
+    return QosProfile(
         history=_HIST.get(q.history, "unknown"), depth=int(q.depth),
         reliability=_REL.get(q.reliability, "unknown"), durability=_DUR.get(q.durability, "unknown"),
-        deadline=rb.QosTime.from_ns(_ns(q.deadline)), lifespan=rb.QosTime.from_ns(_ns(q.lifespan)),
+        deadline=QosTime.from_ns(_ns(q.deadline)), lifespan=QosTime.from_ns(_ns(q.lifespan)),
         liveliness=_LIV.get(q.liveliness, "unknown"),
-        liveliness_lease_duration=rb.QosTime.from_ns(_ns(q.liveliness_lease_duration)),
+        liveliness_lease_duration=QosTime.from_ns(_ns(q.liveliness_lease_duration)),
         avoid_ros_namespace_conventions=bool(q.avoid_ros_namespace_conventions))
 
 
-def _dur(t: rb.QosTime) -> Duration:
-    if (t.sec, t.nsec) == (rb.INFINITE_SEC, rb.INFINITE_NSEC):
+def _dur(t: QosTime) -> Duration:
+    if (t.sec, t.nsec) == (INFINITE_SEC, INFINITE_NSEC):
         return Duration(nanoseconds=0)  # unspecified: compatible with any offer/request
     return Duration(nanoseconds=t.to_ns())
 
 
-def profile_of(r: rb.QosProfile, depth_floor: int = 10) -> QoSProfile:
+def profile_of(r: QosProfile, depth_floor: int = 10) -> QoSProfile:
     """A publisher QoS for replay from a recorded offer (rosbag2's adapt_offer_to_recorded_offers:
     keep the compatibility policies, default the history)."""
     rel = {v: k for k, v in _REL.items()}.get(r.reliability, ReliabilityPolicy.RELIABLE)
@@ -115,7 +118,7 @@ def adapt_request(offers: Sequence[QoSProfile], depth: int) -> QoSProfile:
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
-def load_qos_overrides(path: str | None) -> dict[str, rb.QosProfile]:
+def load_qos_overrides(path: str | None) -> dict[str, QosProfile]:
     """``--qos-profile-overrides-path``: ``{topic: {history, depth, reliability, durability, ...}}``."""
     if not path:
         return {}
@@ -125,12 +128,12 @@ def load_qos_overrides(path: str | None) -> dict[str, rb.QosProfile]:
         raise SystemExit(f"[ERROR] cannot read QoS overrides {path}: {exc}") from exc
     if not isinstance(data, dict):
         raise SystemExit(f"[ERROR] QoS overrides {path}: expected a mapping topic -> profile")
-    out: dict[str, rb.QosProfile] = {}
+    out: dict[str, QosProfile] = {}
     for topic, prof in data.items():
         if not isinstance(prof, dict):
             raise SystemExit(f"[ERROR] QoS overrides {path}: {topic} is not a mapping")
         try:
-            out[str(topic)] = rb.QosProfile.from_dict(
+            out[str(topic)] = QosProfile.from_dict(
                 {"history": "keep_last", "depth": 10, **prof})
         except (ValueError, TypeError) as exc:
             raise SystemExit(f"[ERROR] QoS overrides {path}: {topic}: {exc}") from exc
@@ -190,7 +193,7 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     return a
 
 
-def writer_options(a: argparse.Namespace) -> rb.WriterOptions:
+def writer_options(a: argparse.Namespace) -> WriterOptions:
     compression = PRESETS[a.storage_preset_profile]
     chunk = 4 * 1024 * 1024 if a.storage_preset_profile == "zstd_small" else 1024 * 1024
     if a.compression_mode != "none":
@@ -207,7 +210,7 @@ def writer_options(a: argparse.Namespace) -> rb.WriterOptions:
             if comp not in ("none", "zstd", "lz4"):
                 raise SystemExit(f"[ERROR] storage config compression {comp!r}: use None, Zstd or Lz4")
             compression = comp
-    return rb.WriterOptions(chunk_size_bytes=chunk, chunk_max_age_s=a.chunk_max_age,
+    return WriterOptions(chunk_size_bytes=chunk, chunk_max_age_s=a.chunk_max_age,
                             compression=compression, max_bag_size_bytes=a.max_bag_size,
                             max_bag_duration_s=a.max_bag_duration)
 
@@ -253,7 +256,7 @@ class BagRecorder(Node):
         super().__init__("rosbag2_recorder")
         self.args = args
         out = args.output or datetime.datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
-        self.writer = rb.BagWriter(out, writer_options(args))
+        self.writer = BagWriter(out, writer_options(args))
         self.overrides = load_qos_overrides(args.qos_profile_overrides_path)
         self.wanted = {self.resolve_topic_name(t) for t in args.topics}
         self.regex = re.compile(args.regex) if args.regex else None
@@ -346,7 +349,7 @@ class BagRecorder(Node):
                 qos = adapt_request(offers, self.args.subscription_depth)
             advertised = {str(p.topic_type_hash) for p in pubs} - {"INVALID"}
             type_hash = sorted(advertised)[0] if advertised else md.type_description_hash(type_name)
-            self.writer.add_topic(rb.TopicInfo(
+            self.writer.add_topic(TopicInfo(
                 name=name, type=type_name, definition=definition,
                 offered_qos_profiles=tuple(record_of(q) for q in offers),
                 type_description_hash=type_hash))
@@ -375,7 +378,7 @@ class BagRecorder(Node):
         try:
             # MCAP sequence: the publisher's sequence number (32 bits), as rosbag2 stores it
             self.writer.write(topic, t_ns, data, pub_ns, int(seq or 0) & 0xFFFFFFFF)
-        except (rb.BagError, OSError) as exc:
+        except (BagError, OSError) as exc:
             self.errors += 1
             if self.errors < 5:
                 self.get_logger().error(f"write failed on {topic}: {exc}")
@@ -441,7 +444,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(remove_ros_args(argv)[1:])
     from ductopus_ros import node_util
 
-    return node_util.run(lambda: BagRecorder(args), args=argv, startup_errors=(rb.BagError,))
+    return node_util.run(lambda: BagRecorder(args), args=argv, startup_errors=(BagError,))
 
 
 if __name__ == "__main__":

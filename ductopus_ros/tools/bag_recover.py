@@ -18,7 +18,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from ductopus_ros.core.recording import rosbag2 as rb
+from ductopus_ros.core.recording.metadata import BagError, bag_files
+from ductopus_ros.core.recording.recovery import recover_bag
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -34,15 +35,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not bag.exists():
         print(f"[ERROR] {bag} does not exist", file=sys.stderr)
         return 2
-    total = sum(p.stat().st_size for p in rb.bag_files(bag)) if bag.is_dir() else 0
+    total = sum(p.stat().st_size for p in bag_files(bag)) if bag.is_dir() else 0
     bar = None
     if not args.quiet and total:
         from tqdm import tqdm
         bar = tqdm(total=total, unit="B", unit_scale=True, desc="scanning", file=sys.stderr)
     try:
-        report = rb.recover_bag(bag, keep_backup=not args.no_backup,
+        report = recover_bag(bag, keep_backup=not args.no_backup,
                                 progress=bar.update if bar else None)
-    except rb.BagError as exc:
+    except BagError as exc:
         if bar:
             bar.close()
         print(f"[ERROR] {exc}", file=sys.stderr)

@@ -36,7 +36,8 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from ductopus_ros import names
-from ductopus_ros.core.recording import rosbag2 as rb
+from ductopus_ros.core.recording.metadata import BagError
+from ductopus_ros.core.recording.reader import BagReader
 from ductopus_ros.core.util.frames import wrap_angles
 
 STATE, SETPOINT, ESO = names.STATE, names.SETPOINT, names.ESO
@@ -114,13 +115,13 @@ def load_flight(bag: str | Path, namespace: str = "", progress: bool = True) -> 
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    reader = rb.BagReader(bag)
+    reader = BagReader(bag)
     topics = {k: _topic(namespace, v) for k, v in dict(
         state=STATE, setpoint=SETPOINT, eso=ESO, actuators=ACTUATORS, slots=SLOT_STATE,
         sim_loads=SIM_LOADS).items()}
     present = {k: v for k, v in topics.items() if v in reader.topics}
     if topics["state"] not in reader.topics:
-        raise rb.BagError(f"{bag} has no {topics['state']} topic (AttitudeState); topics in the bag: "
+        raise BagError(f"{bag} has no {topics['state']} topic (AttitudeState); topics in the bag: "
                           f"{sorted(reader.topics)}; use --namespace if the flight was namespaced")
     start_ns, _ = reader.time_range_ns()
     data = FlightData(start_ns=start_ns)
@@ -206,22 +207,22 @@ def stages_from_json(path: str | Path, start_ns: int) -> list[Stage]:
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        raise rb.BagError(f"cannot read stages file {path}: {exc}") from exc
+        raise BagError(f"cannot read stages file {path}: {exc}") from exc
     items = doc.get("stages", []) if isinstance(doc, dict) else doc
     epoch = isinstance(doc, dict) and doc.get("time_base") == "epoch"
     if not isinstance(items, list) or not items:
-        raise rb.BagError(f"{path}: expected a list of stages (or {{'stages': [...]}})")
+        raise BagError(f"{path}: expected a list of stages (or {{'stages': [...]}})")
     out = []
     for i, s in enumerate(items):
         try:
             start = float(s.get("start", s.get("start_s")))
             end = float(s.get("end", s.get("end_s")))
         except (TypeError, AttributeError, ValueError):
-            raise rb.BagError(f"{path}: stage {i} needs numeric start and end (s): {s!r}") from None
+            raise BagError(f"{path}: stage {i} needs numeric start and end (s): {s!r}") from None
         if epoch:
             start, end = start - start_ns / 1e9, end - start_ns / 1e9
         if not end > start:
-            raise rb.BagError(f"{path}: stage {i} ends ({end}) before it starts ({start})")
+            raise BagError(f"{path}: stage {i} ends ({end}) before it starts ({start})")
         out.append(Stage(str(s.get("name", f"S{i}")), start, end))
     return out
 
@@ -407,7 +408,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         doc = run(args.bag, args.out or None, args.stages or None, args.namespace,
                   not args.quiet, not args.metrics_only)
-    except rb.BagError as exc:
+    except BagError as exc:
         print(f"[ERROR] {exc}", file=sys.stderr)
         return 2
     print(metrics_table(StageMetrics(**s) for s in doc["stages"]))

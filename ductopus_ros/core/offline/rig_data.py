@@ -213,12 +213,13 @@ def write_bag(log: RigLog, bag_dir: str | Path, command_topic: str, wrench_topic
     """Write a rosbag2 bag (MCAP) with ActuatorCommand and geometry_msgs/WrenchStamped messages.
 
     CDR encoding with the ``rosbags`` type store (no ROS needed); the bag container with
-    :mod:`core.recording.rosbag2`; the ActuatorCommand definition from the installed interface files.
+    :mod:`core.recording.writer`; the ActuatorCommand definition from the installed interface files.
     """
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+    from ..recording.metadata import TopicInfo
     from ..recording.msg_definitions import concatenated_definition, split_concatenated
-    from ..recording.rosbag2 import BagWriter, TopicInfo
+    from ..recording.writer import BagWriter
 
     ac_type, ws_type = "ductopus_interfaces/msg/ActuatorCommand", "geometry_msgs/msg/WrenchStamped"
     ac_def = concatenated_definition(ac_type)
