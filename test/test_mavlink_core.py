@@ -17,18 +17,12 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink reads it on import: the E402 imports below
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
+from ductopus_ros.core.mavlink.bridge_params import BridgeParams, LinkParams  # noqa: E402
+from ductopus_ros.core.mavlink.framing import sequence_gap, stamp_to_usec  # noqa: E402
+from ductopus_ros.core.mavlink.link_state import SLOT_CONFIRMED, SLOT_FAULT  # noqa: E402
 from ductopus_ros.core.mavlink.maps import ActuatorMap, MagnetMap, MavlinkMaps, RcMap  # noqa: E402
-from ductopus_ros.core.mavlink.mavlink_bridge import (  # noqa: E402
-    SLOT_CONFIRMED,
-    SLOT_FAULT,
-    BridgeParams,
-    LinkParams,
-    MavlinkLink,
-    SigningKeyError,
-    load_signing_key,
-    sequence_gap,
-    stamp_to_usec,
-)
+from ductopus_ros.core.mavlink.mavlink_bridge import MavlinkLink  # noqa: E402
+from ductopus_ros.core.mavlink.signing import SigningKeyError, load_signing_key  # noqa: E402
 from ductopus_ros.core.sim.board_standin import BoardStandin  # noqa: E402
 from ductopus_ros.core.util import params as P  # noqa: E402
 from harness import CONFIG  # noqa: E402

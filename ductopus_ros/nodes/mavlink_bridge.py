@@ -32,14 +32,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import Joy
 
 from .. import names, node_util
-from ..core.mavlink.mavlink_bridge import (
-    SLOT_FAULT,
-    BridgeParams,
-    MavlinkLink,
-    SigningKeyError,
-    load_signing_key,
-    stamp_to_usec,
-)
+from ..core.mavlink.bridge_params import BridgeParams
+from ..core.mavlink.framing import stamp_to_usec
+from ..core.mavlink.link_state import SLOT_FAULT
+from ..core.mavlink.mavlink_bridge import MavlinkLink
+from ..core.mavlink.signing import SigningKeyError, load_signing_key
 from ..core.util import frames
 from ..core.util.params import ParameterError
 from ..lean_executor import polled

@@ -29,234 +29,34 @@ string) and does everything the ``mavlink_bridge`` node needs except the ROS wir
   rejected and counted.
 
 All methods take ``now`` (monotonic seconds) so the logic is testable with any clock.
+
+Modules of the link: parameters in ``bridge_params``, frame classification in ``framing``,
+signing keys in ``signing``, events/status/slot states in ``link_state``, the ACKed commands
+(magnets, arm/disarm) in ``commands`` (a mixin of :class:`MavlinkLink`); the transport, the
+telemetry handlers, the timers and the status stay here.
 """
 from __future__ import annotations
 
-import math
 import os
-import stat
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Callable, Sequence
 
 os.environ.setdefault("MAVLINK20", "1")  # pymavlink: MAVLink 2 framing (before importing it)
+
+import math
+from typing import Any, Callable, Sequence
 
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
-from ..util.params import ParameterError, spec  # noqa: E402
-from .maps import UINT16_MAX, MavlinkMaps, RcSample  # noqa: E402
-
-#: COMPONENT_ARM_DISARM param2 that forces a disarm even in flight (PX4 and ArduPilot convention).
-FORCE_DISARM_MAGIC = 21196.0
-#: pymavlink's reason text for a frame whose signature check failed.
-_INVALID_SIGNATURE = "Invalid signature"
-_CONNECTION_PREFIXES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:", "/", "COM")
-
-#: Slot command states reported by :meth:`MavlinkLink.magnet_states` (mirrors SlotState.MAGNET_*
-#: only in spirit: the slot manager owns slot states, the link reports the command outcome).
-SLOT_UNKNOWN = "unknown"      # neither commanded nor reported yet
-SLOT_CONFIRMED = "confirmed"  # the board acknowledged (or reports) the desired duty
-SLOT_PENDING = "pending"      # a command for this slot is queued or in flight
-SLOT_FAULT = "fault"          # the board did not confirm after the retries, or refused
+from .bridge_params import LinkParams  # noqa: E402
+from .commands import BoardCommands  # noqa: E402
+from .framing import FRAME_BAD, FRAME_SIGNATURE, classify_frame, drain, sequence_gap  # noqa: E402
+from .link_state import SLOT_FAULT, SLOT_PENDING, SLOT_UNKNOWN, LinkEvent, LinkStatus, PendingCommand  # noqa: E402
+from .maps import UINT16_MAX, MavlinkMaps  # noqa: E402
+from .signing import SigningKeyError, load_signing_key  # noqa: E402
 
 
-class SigningKeyError(ValueError):
-    """The signing key file is missing, unreadable, too open, or not 32 bytes."""
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """Read a 32-byte MAVLink 2 signing key from ``path``.
-
-    The file holds the raw 32 bytes, or 64 hex digits (optionally with a trailing newline). It
-    must be a regular file readable by its owner only (mode 0600 or 0400): a key that other users
-    can read is no secret, so it is refused with a message saying how to fix it.
-    """
-    p = Path(path)
-    try:
-        st = p.stat()
-    except OSError as exc:
-        raise SigningKeyError(f"signing key file {p}: {exc.strerror}; create it with "
-                              f"`head -c 32 /dev/urandom > {p} && chmod 600 {p}`") from exc
-    if not stat.S_ISREG(st.st_mode):
-        raise SigningKeyError(f"signing key file {p} is not a regular file")
-    if st.st_mode & 0o077:
-        raise SigningKeyError(
-            f"signing key file {p} has mode {stat.S_IMODE(st.st_mode):04o}: group/other may read "
-            f"it; run `chmod 600 {p}`")
-    data = p.read_bytes()
-    if len(data) == 32:
-        return data
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    raise SigningKeyError(
-        f"signing key file {p} holds {len(data)} bytes: expected 32 raw bytes or 64 hex digits")
-
-
-FRAME_OK = "ok"
-FRAME_BAD = "bad"              # CRC error, garbage, MAVLink 1, unknown message id
-FRAME_SIGNATURE = "signature"  # rejected by the signature check (unsigned or wrongly signed)
-
-
-def classify_frame(m: Any) -> str:
-    """What a message from pymavlink's robust parser is: a good MAVLink 2 frame or a reject."""
-    mtype = m.get_type()
-    if mtype == "BAD_DATA":
-        return FRAME_SIGNATURE if getattr(m, "reason", "") == _INVALID_SIGNATURE else FRAME_BAD
-    buf = getattr(m, "_msgbuf", None)
-    if mtype.startswith("UNKNOWN_") or not buf or buf[0] != mav.PROTOCOL_MARKER_V2:
-        return FRAME_BAD  # unknown ids cannot be CRC-checked; MAVLink 1 is not spoken here
-    return FRAME_OK
-
-
-def drain(conn: Any, max_reads: int = 1000):
-    """Yield every frame pymavlink can parse from what is waiting on ``conn`` (non-blocking).
-
-    Transport errors propagate (the caller reopens); a parser exception drops the buffer and
-    yields None so the caller can count a bad frame.
-    """
-    tcp = isinstance(conn, mavutil.mavtcp)
-    for _ in range(max_reads):
-        data = _recv_tcp(conn) if tcp else conn.recv(4096)
-        if not data:
-            return
-        try:
-            msgs = conn.mav.parse_buffer(data) or []
-        except Exception:  # a corner robust parsing does not cover: drop the buffer
-            conn.mav.buf = bytearray()
-            conn.mav.buf_index = 0
-            yield None
-            continue
-        yield from msgs
-
-
-def _recv_tcp(conn: Any) -> bytes:
-    """TCP read that reports the peer closing (pymavlink's mavtcp only prints it)."""
-    if conn.port is None:
-        raise ConnectionError("TCP socket closed")
-    try:
-        data = conn.port.recv(4096)
-    except BlockingIOError:
-        return b""
-    if not data:
-        raise ConnectionError("TCP peer closed the connection")
-    return data
-
-
-def sequence_gap(last_seq: int, seq: int) -> int:
-    """Frames missing between two consecutive MAVLink sequence numbers (mod 256)."""
-    return (seq - last_seq - 1) & 0xFF
-
-
-@dataclass(frozen=True)
-class LinkParams:
-    """Connection and protocol settings of the bridge (parameters ``link.*``)."""
-
-    connection: str = spec(
-        "udpout:127.0.0.1:14550", "", "pymavlink connection string: udpin:0.0.0.0:14550, "
-        "udpout:HOST:PORT, tcp:HOST:PORT, or a serial device such as /dev/ttyACM0")
-    baud: int = spec(921600, "bit/s", "serial baud rate (serial devices only)", lo=1200)
-    system_id: int = spec(1, "", "our MAVLink system id (the vehicle's, as a companion computer)",
-                          lo=1, hi=255)
-    component_id: int = spec(int(mav.MAV_COMP_ID_ONBOARD_COMPUTER), "",
-                             "our MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)",
-                             lo=1, hi=255)
-    target_system: int = spec(1, "", "the flight board's system id", lo=1, hi=255)
-    target_component: int = spec(1, "", "the flight board's component id (1 = AUTOPILOT1; 0 = any)",
-                                 lo=0, hi=255)
-    heartbeat_period_s: float = spec(1.0, "s", "our HEARTBEAT period", lo=0.05, hi=10.0)
-    link_timeout_s: float = spec(
-        1.0, "s", "board is down when none of its frames came for this long (it streams "
-        "ATTITUDE/SERVO_OUTPUT_RAW well above 1 Hz)", lo=0.05, hi=30.0)
-    heartbeat_timeout_s: float = spec(
-        3.0, "s", "board is down when its HEARTBEAT (1 Hz) stopped for this long, even if other "
-        "frames still arrive", lo=0.1, hi=60.0)
-    timesync_period_s: float = spec(1.0, "s", "TIMESYNC request period for the round-trip time "
-                                    "(0 = off; COMMAND_LONG/ACK round trips still count)",
-                                    lo=0.0, hi=60.0)
-    command_timeout_s: float = spec(0.1, "s", "COMMAND_ACK wait before a retry", lo=0.005, hi=5.0)
-    command_retries: int = spec(5, "", "retransmissions before a command is given up (FAULT)",
-                                lo=0, hi=50)
-    reconnect_period_s: float = spec(0.5, "s", "retry period to reopen a failed transport",
-                                     lo=0.05, hi=30.0)
-    magnet_adopt_wait_s: float = spec(
-        2.0, "s", "after the link comes up, wait this long for SERVO_OUTPUT_RAW to adopt the "
-        "magnet duties the board already drives before sending magnet commands", lo=0.0, hi=30.0)
-    signing_key_file: str = spec("", "", "file with the 32-byte MAVLink 2 signing key (mode 0600); "
-                                 "empty = no signing")
-    require_signing: bool = spec(False, "", "reject (and count) unsigned or wrongly signed frames; "
-                                 "refuse to start without a key")
-    signing_link_id: int = spec(0, "", "MAVLink 2 signing link id of this link", lo=0, hi=255)
-    serial_backlog_bytes: int = spec(
-        256, "byte", "serial only: skip an actuator frame (latest wins) while more than this is "
-        "still waiting in the output buffer", lo=0)
-
-    def __post_init__(self) -> None:
-        if not self.connection.startswith(_CONNECTION_PREFIXES):
-            raise ParameterError(
-                f"connection = {self.connection!r}: expected a pymavlink connection string "
-                f"starting with one of {', '.join(_CONNECTION_PREFIXES)}")
-        if self.require_signing and not self.signing_key_file:
-            raise ParameterError("require_signing = true but signing_key_file is empty: "
-                                 "give the path of a 32-byte key file (mode 0600)")
-
-
-@dataclass(frozen=True)
-class LinkEvent:
-    """Something the node should log or publish: kind is 'statustext', 'rc', 'link',
-    'command', 'magnet_fault', 'transport'."""
-
-    kind: str
-    text: str = ""
-    severity: int = 6
-    rc: RcSample | None = None
-    data: dict = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class LinkStatus:
-    """Snapshot for BoardStatus / diagnostics."""
-
-    link_up: bool
-    transport_open: bool
-    armed: bool | None
-    battery_voltage: float
-    battery_current: float
-    battery_remaining: float
-    rtt_s: float
-    heartbeat_age_s: float
-    received: int
-    dropped: int
-    bad_frames: int
-    signature_rejected: int
-    command_retries: int
-    command_failures: int
-    actuator_frames_sent: int
-    actuator_frames_skipped: int
-    signing: bool
-    board_system_id: int
-    magnet_duty_reported: tuple[float, ...]
-    magnet_states: tuple[str, ...]
-    attitude: tuple[float, ...]
-    reconnects: int
-
-
-@dataclass
-class _Pending:
-    command: int
-    params: tuple[float, ...]
-    tag: Any
-    first_sent: float
-    last_sent: float
-    confirmation: int = 0
-
-
-class MavlinkLink:
+class MavlinkLink(BoardCommands):
     """The bridge's MAVLink logic over one pymavlink connection (see the module docstring)."""
 
     def __init__(self, params: LinkParams, maps: MavlinkMaps | None = None, *,
@@ -305,7 +105,7 @@ class MavlinkLink:
         self._next_reconnect = -math.inf
         self._timesync_sent: dict[int, float] = {}
         # commands: one in flight per command id (COMMAND_ACK only names the command)
-        self._inflight: dict[int, _Pending] = {}
+        self._inflight: dict[int, PendingCommand] = {}
         self._desired: list[float | None] = [None] * slots    # what the slot manager wants
         self._confirmed: list[float | None] = [None] * slots  # what the board confirmed/reports
         self._slot_state = [SLOT_UNKNOWN] * slots
@@ -422,63 +222,6 @@ class MavlinkLink:
                                                 cov)
         return self._send(msg, now)
 
-    def set_magnets(self, duty: Sequence[float], now: float) -> None:
-        """The slot manager's desired duty per slot; changed slots get a command (in order)."""
-        for i in range(min(self.slots, len(duty))):
-            d = float(duty[i])
-            d = 0.0 if not math.isfinite(d) or d < 0.0 else min(d, 1.0)
-            if self._desired[i] is not None and self._same(self._desired[i], d):
-                continue
-            self._desired[i] = d
-            if self._confirmed[i] is not None and self._same(self._confirmed[i], d):
-                self._slot_state[i] = SLOT_CONFIRMED
-            else:
-                self._slot_state[i] = SLOT_PENDING
-        self._pump_magnets(now)
-
-    def _same(self, a: float, b: float) -> bool:
-        m = self.maps.magnets
-        return m.pwm_for(a) == m.pwm_for(b)
-
-    def arm(self, arm: bool, now: float, force: bool = False) -> None:
-        """COMPONENT_ARM_DISARM (param2 = 21196 forces a disarm, for emergency stop)."""
-        cmd = int(mav.MAV_CMD_COMPONENT_ARM_DISARM)
-        params = (1.0 if arm else 0.0, FORCE_DISARM_MAGIC if (force and not arm) else 0.0)
-        self._inflight.pop(cmd, None)  # the newest arm/disarm request replaces an unanswered one
-        self._command(cmd, params, ("arm", arm), now)
-
-    def _command(self, command: int, params: tuple[float, ...], tag: Any, now: float) -> None:
-        pend = _Pending(command, params, tag, now, now)
-        self._inflight[command] = pend
-        self._send_command(pend, now)
-
-    def _send_command(self, pend: _Pending, now: float) -> None:
-        p = list(pend.params) + [0.0] * (7 - len(pend.params))
-        msg = mav.MAVLink_command_long_message(self.p.target_system, self.p.target_component,
-                                               pend.command, pend.confirmation, *p)
-        pend.last_sent = now
-        self._send(msg, now)
-
-    def _magnet_cmd_id(self) -> int:
-        return int(mav.MAV_CMD_DO_SET_SERVO if self.maps.magnets.method == "servo"
-                   else mav.MAV_CMD_DO_SET_RELAY)
-
-    def _pump_magnets(self, now: float) -> None:
-        """Send the next slot's pending duty if no magnet command is in flight."""
-        if self.conn is None or self._magnet_cmd_id() in self._inflight or not self._link_up:
-            return
-        if (not self._have_servo_report and self._link_up_since is not None
-                and now - self._link_up_since < self.p.magnet_adopt_wait_s):
-            return  # give the board a moment to tell us what it already drives
-        for k in range(self.slots):
-            i = (self._next_slot + k) % self.slots
-            if self._slot_state[i] != SLOT_PENDING or self._desired[i] is None:
-                continue
-            cmd, p1, p2 = self.maps.magnets.command(i, self._desired[i])
-            self._next_slot = (i + 1) % self.slots
-            self._command(int(cmd), (p1, p2), ("magnet", i, self._desired[i]), now)
-            return
-
     # --- incoming -----------------------------------------------------------------------------
     def poll(self, now: float) -> list[LinkEvent]:
         """Read every pending frame, run the timers; return the events since the last poll."""
@@ -542,66 +285,6 @@ class MavlinkLink:
 
     def _on_attitude(self, m: Any, now: float) -> None:
         self.attitude = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
-
-    def _on_servo_output_raw(self, m: Any, now: float) -> None:
-        if m.port != 0:
-            return
-        raw = [getattr(m, f"servo{i}_raw") for i in range(1, 17)]
-        duty = self.maps.magnets.reported_duty(raw)
-        self.magnet_duty_reported = duty[: self.slots]
-        first = not self._have_servo_report
-        self._have_servo_report = True
-        for i, d in enumerate(self.magnet_duty_reported):
-            if not math.isfinite(d):
-                continue
-            inflight = self._inflight.get(self._magnet_cmd_id())
-            if (inflight is not None and inflight.tag[1] == i) or now - self._acked_at[i] < 0.5:
-                continue  # the ACK decides (a report may predate the command it confirms)
-            self._confirmed[i] = float(d)
-            if self._desired[i] is None:
-                self._slot_state[i] = SLOT_CONFIRMED  # adopt what the board drives (restart)
-            elif self._slot_state[i] != SLOT_FAULT:
-                self._slot_state[i] = (SLOT_CONFIRMED if self._same(self._desired[i], d)
-                                       else SLOT_PENDING)
-        if first:
-            self._pump_magnets(now)
-
-    def _on_command_ack(self, m: Any, now: float) -> None:
-        pend = self._inflight.get(m.command)
-        if pend is None:
-            return  # a late duplicate ACK of a retried command
-        result = m.result
-        if result == mav.MAV_RESULT_IN_PROGRESS:
-            pend.last_sent = now  # keep waiting for the final ACK
-            return
-        if pend.confirmation == 0:
-            self.rtt_s = now - pend.first_sent
-        if result == mav.MAV_RESULT_TEMPORARILY_REJECTED:
-            return  # the timeout will retry it
-        del self._inflight[m.command]
-        ok = result == mav.MAV_RESULT_ACCEPTED
-        name = mav.enums["MAV_RESULT"][result].name if result in mav.enums["MAV_RESULT"] else str(result)
-        if pend.tag[0] == "magnet":
-            i, d = pend.tag[1], pend.tag[2]
-            if ok:
-                self._confirmed[i] = d
-                self._acked_at[i] = now
-                self._slot_state[i] = (SLOT_CONFIRMED if self._same(self._desired[i], d)
-                                       else SLOT_PENDING)
-            else:
-                self._fault_slot(i, f"board answered {name}")
-            self._pump_magnets(now)
-        else:
-            self._event("command", f"{'arm' if pend.tag[1] else 'disarm'}: {name}",
-                        severity=6 if ok else 3, data={"command": m.command, "result": result})
-            if not ok:
-                self.command_failures += 1
-
-    def _fault_slot(self, i: int, why: str) -> None:
-        self.command_failures += 1
-        self._slot_state[i] = SLOT_FAULT
-        self._event("magnet_fault", f"slot {i + 1}: magnet command not confirmed ({why})",
-                    severity=3, data={"slot": i + 1})
 
     def _on_statustext(self, m: Any, now: float) -> None:
         text = m.text.decode("utf-8", "replace") if isinstance(m.text, bytes) else str(m.text)
@@ -699,34 +382,3 @@ _HANDLERS: dict[str, Callable[[MavlinkLink, Any, float], None]] = {
     "STATUSTEXT": MavlinkLink._on_statustext,
     "RC_CHANNELS": MavlinkLink._on_rc_channels,
 }
-
-
-@dataclass(frozen=True)
-class BridgeParams:
-    """All parameters of the ``mavlink_bridge`` node (config/mavlink_bridge.yaml)."""
-
-    link: LinkParams = field(default_factory=LinkParams)
-    maps: MavlinkMaps = field(default_factory=MavlinkMaps)
-    poll_rate_hz: float = spec(100.0, "Hz", "link timers (heartbeat, ACK timeouts, link loss) run "
-                               "at least this often; frames are read as soon as they arrive",
-                               lo=1.0, hi=2000.0)
-    status_rate_hz: float = spec(10.0, "Hz", "board/status publish rate", lo=0.1, hi=200.0)
-    mode_poll_rate_hz: float = spec(10.0, "Hz", "the controller's mode (control/eso) is read "
-                                    "before every actuator command and at least this often",
-                                    lo=1.0, hi=200.0)
-    diagnostics_rate_hz: float = spec(1.0, "Hz", "/diagnostics publish rate", lo=0.1, hi=10.0)
-    forward_mocap: bool = spec(True, "", "forward mocap/pose as ATT_POS_MOCAP")
-    forward_mocap_rate_hz: float = spec(
-        30.0, "Hz", "ATT_POS_MOCAP rate: the newest mocap/pose is forwarded this often (a board "
-        "estimator wants 30-50 Hz; the pose is not in the control path); 0: every pose",
-        lo=0.0, hi=1000.0)
-    publish_rc: bool = spec(True, "", "publish RC_CHANNELS as sensor_msgs/Joy on rc/joy")
-    rearm_on_restart: bool = spec(
-        False, "", "on start-up with the controller ARMED but the board disarmed (its watchdog "
-        "tripped while the bridge was away), arm the board again; false = warn and wait for the "
-        "operator to disarm and re-arm (safe default: rotors never start by themselves)")
-
-
-def stamp_to_usec(sec: int, nanosec: int) -> int:
-    """builtin_interfaces/Time -> microseconds (MAVLink time_usec)."""
-    return int(sec) * 1_000_000 + int(nanosec) // 1000

@@ -35,15 +35,9 @@ import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mav  # noqa: E402
 
+from ..mavlink.commands import FORCE_DISARM_MAGIC  # noqa: E402
+from ..mavlink.framing import FRAME_BAD, FRAME_SIGNATURE, classify_frame, drain, sequence_gap  # noqa: E402
 from ..mavlink.maps import UINT16_MAX, MavlinkMaps  # noqa: E402
-from ..mavlink.mavlink_bridge import (  # noqa: E402
-    FORCE_DISARM_MAGIC,
-    FRAME_BAD,
-    FRAME_SIGNATURE,
-    classify_frame,
-    drain,
-    sequence_gap,
-)
 
 
 @dataclass(frozen=True)
