@@ -9,8 +9,9 @@ two groups of tests, as pytest markers applied here to every collected test:
     3. it uses the ``peer`` or ``procs`` fixture below (directly or through another fixture):
        the ROS peer talks to node processes, ``procs`` stops the ones the test started.
 * ``unit``: every other test (ROS-free cores, codecs, message types in this process, the CLI
-  tools, lint), the whole group in about a minute. A ``unit`` test that calls
-  ``NodeProcess.start`` fails: it belongs in ``process``.
+  tools, lint), the whole group in about a minute. A ``unit`` test that starts a process
+  with the launcher (``NodeProcess.start``, the harness's and the demo graph's) fails: it
+  belongs in ``process``.
 
     scripts/test -m unit       # the fast group
     scripts/test -m process    # the node-process tests
@@ -29,6 +30,7 @@ os.environ.pop("ROS_STATIC_PEERS", None)
 
 import pytest  # noqa: E402
 
+from ductopus_ros.tools import launcher  # noqa: E402
 from harness import NodeProcess, RosPeer  # noqa: E402
 
 
@@ -78,5 +80,5 @@ def _unit_tests_start_no_nodes(request, monkeypatch):
         def refuse(self, *args, **kwargs):
             raise RuntimeError(f"a unit test started the node process {self.exe!r}: it is a process "
                                "test (use the procs fixture, or mark it process; test/conftest.py)")
-        monkeypatch.setattr(NodeProcess, "start", refuse)
+        monkeypatch.setattr(launcher.NodeProcess, "start", refuse)
     yield

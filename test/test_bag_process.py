@@ -296,7 +296,7 @@ def test_replay_reproduces_rates_and_clock_drives_node_on_sim_time(peer, procs, 
     res = peer.call(Trigger, names.BAG_RESUME, Trigger.Request())
     assert res.success and res.message == "resumed"
     wait_until(lambda: not player.running(), 20, what="player to finish the bag")
-    assert player.proc.returncode == 0, player.log()
+    assert player.popen.returncode == 0, player.log()
     setpoint.wait_count(200, 5)
     assert len(setpoint) == 200 and len(slots) == 0         # --topics left slots/state out
     state.wait_count(784, 10)                               # best effort (as recorded): >= 98 %
@@ -340,7 +340,7 @@ def test_play_rate_offset_pause_and_toggle(peer, procs, tmp_path: Path) -> None:
     t_resume = time.time()
     assert peer.call(Trigger, names.BAG_TOGGLE_PAUSED, Trigger.Request()).message == "resumed"
     wait_until(lambda: not player.running(), 20, what="player to finish")
-    assert player.proc.returncode == 0, player.log()
+    assert player.popen.returncode == 0, player.log()
     # offset 1.0 s skips setpoints k = 0..196 (every 4th of 200 Hz): 550 of 600 remain
     # (acknowledged by DDS before the player left; this busy process may still be delivering)
     setpoint.wait_count(550, 10)

@@ -317,7 +317,7 @@ def test_bridge_refuses_to_start_when_signing_required_without_a_usable_key(tmp_
         p = bridge(9, **params)
         procs.append(p.start())
         wait_until(lambda p=p: not p.running(), 30.0, what="bridge to exit")
-        assert p.proc.returncode == 2, p.log()
+        assert p.popen.returncode == 2, p.log()
         assert text in p.log() and "Traceback" not in p.log()
 
 

@@ -401,6 +401,6 @@ def test_bad_interface_address_stops_the_node_with_a_clear_message(procs):
     for params, text in (({"natnet.local_interface": "10.255.255.254"}, "local_interface"),):
         node = NodeProcess("mocap_ingest", params=params).start()
         procs.append(node)
-        assert node.proc.wait(20) == 2
+        assert node.popen.wait(20) == 2
         assert "bad parameter" in node.log() and text in node.log()
         assert "Traceback" not in node.log()

@@ -97,7 +97,7 @@ def test_bad_parameter_stops_the_node_with_the_key_and_the_expectation(procs):
     node = NodeProcess("sim", params={"physics.rate_hz": -5.0, "natnet.version": [5, 0, 0, 0]})
     procs.append(node)
     node.start()
-    assert node.proc.wait(60) == 2
+    assert node.popen.wait(60) == 2
     assert "physics.rate_hz = -5.0: expected a finite number >= 50.0" in node.log()
     assert "Traceback" not in node.log()
 

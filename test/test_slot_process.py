@@ -353,7 +353,7 @@ def test_eso_step_gives_mass_and_slot_and_a_drop_raises_a_warning(peer, procs, t
 
 def test_bad_parameter_exits_with_a_clear_message(tmp_path):
     sm = slot_manager(tmp_path, hold_duty=0.9, pull_in_duty=0.5).start()
-    code = sm.proc.wait(20)
+    code = sm.popen.wait(20)
     assert code == 2
     assert "hold_duty = 0.9: expected <= pull_in_duty = 0.5" in sm.log()
 

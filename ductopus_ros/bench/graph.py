@@ -69,7 +69,7 @@ import numpy as np
 from ductopus_ros import names as N
 from ductopus_ros.bench import ROOT
 from ductopus_ros.bench import pipeline as BP
-from ductopus_ros.tools.demo_graph import Graph, GraphOptions, Proc, lib_dir
+from ductopus_ros.tools.demo_graph import Graph, GraphOptions
 
 CONTROL_HZ = 200.0
 MOCAP_HZ = 120.0
@@ -440,9 +440,9 @@ def latency_part(out: Path, seconds: float) -> dict:
     with graph:
         try:
             graph.start(settle_s=0.5)
-            graph.procs.append(Proc(
-                "bag_record", [str(lib_dir() / "bag_record"), "-o", str(out / "bag"), N.STATE,
-                               N.ACTUATORS], graph.logs / "bag_record.log", graph.env).start())
+            graph.procs.append(graph.process(
+                "bag_record", args=["-o", str(out / "bag"), N.STATE, N.ACTUATORS],
+                ros_args=False, nice=0).start())
             runner = Runner()
             if runner.wait_for_state() < 20:
                 raise RuntimeError(f"no state within 40 s; logs in {graph.logs}")

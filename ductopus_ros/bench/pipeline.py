@@ -46,7 +46,7 @@ from ductopus_ros.core.sim.board_standin import BoardStandin
 from ductopus_ros.core.sim.motive_server import MotiveServer
 from ductopus_ros.core.util import frames as F
 from ductopus_ros.core.util.stamps import stamp_to_s
-from ductopus_ros.tools.demo_graph import Graph, GraphOptions, Proc, lib_dir
+from ductopus_ros.tools.demo_graph import Graph, GraphOptions
 
 CHAIN = ("mocap_ingest", "attitude_controller", "actuator_allocator", "mavlink_bridge")
 
@@ -244,14 +244,13 @@ def run_case(out: Path, control_rate_hz: float, mocap_rate_hz: float, seconds: f
             for exe in CHAIN:
                 params, remaps = graph.node_params()[exe]
                 args += graph.ros_args(exe, params, remaps)[1:]
-            procs.append(Proc("composed", cmd + ["--ros-args", *args], graph.logs / "composed.log",
-                              graph.env, nice=opts.chain_nice,
-                              rt_priority=opts.chain_rt_priority).start())
+            procs.append(graph.process("composed", cmd + ["--ros-args", *args],
+                                       nice=opts.chain_nice,
+                                       rt_priority=opts.chain_rt_priority).start())
         else:
             graph.start(settle_s=0.5)
-        rec = Proc("bag_record", [str(lib_dir() / "bag_record"), "-o", str(out / "bag"),
-                                  N.STATE, N.ACTUATORS], graph.logs / "bag_record.log", graph.env,
-                   nice=opts.other_nice).start()
+        rec = graph.process("bag_record", args=["-o", str(out / "bag"), N.STATE, N.ACTUATORS],
+                            ros_args=False).start()
         procs.append(rec)
         # armed, the controller answers every state (disarmed it sends 10 Hz only); then wait
         # for the chain to deliver actuator frames, and measure

@@ -19,14 +19,14 @@ and checks the bag opens in the ``rosbags`` reader. Everything lands in one outp
 status: the scenario runner's (0 pass, 1 criteria failed, 2 graph/scenario error), or 3 when a
 process did not start or stop cleanly or the bag does not open.
 
-The same :class:`Graph` serves ``test/test_demo_process.py`` and ``ductopus_ros.bench.pipeline``.
+Each process is a :class:`ductopus_ros.tools.launcher.NodeProcess`. The same :class:`Graph`
+serves ``test/test_demo_process.py`` and ``ductopus_ros.bench.pipeline``.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -37,18 +37,11 @@ from typing import Any, Sequence
 
 from .. import names as N
 from ..core.util.params import default_config_dir
+from .launcher import NodeProcess, lib_dir, ros_arguments, write_overrides
 
-ROOT = Path(__file__).resolve().parents[2]
 #: nodes that model the vehicle and take config/ductopus.yaml (as the launch files give it)
 VEHICLE_NODES = ("sim", "attitude_controller", "actuator_allocator", "slot_manager")
-
-
-def lib_dir() -> Path:
-    """Where the installed executables are (what ``ros2 run`` execs)."""
-    env = os.environ.get("DUCTOPUS_LIB")
-    if env:
-        return Path(env)
-    return ROOT / "install" / "ductopus_ros" / "lib" / "ductopus_ros"
+OVERRIDES_HEADER = "# overrides written by demo_graph for this run\n"
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -56,78 +49,6 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-@dataclass
-class Proc:
-    """One executable as its own process, its output in a log file."""
-
-    name: str
-    cmd: list[str]
-    log_path: Path
-    env: dict[str, str]
-    popen: subprocess.Popen | None = None
-    exit_code: int | None = None
-    nice: int = 0          # CPU priority increment (negative: more CPU share; needs privileges)
-    rt_priority: int = 0   # SCHED_RR priority (1..99) for the real-time chain; 0: normal scheduling
-
-    def start(self) -> "Proc":
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.log_path, "wb")
-        nice = self.nice
-        rt = self.rt_priority
-
-        def prio() -> None:
-            if rt:
-                try:
-                    os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(rt))
-                except (OSError, AttributeError):
-                    pass   # not permitted: fall back to nice below
-            # Runs in the child after setsid(): with CFS autogrouping (Linux default) a new
-            # session is a scheduling group of its own, so the group's nice is what counts.
-            if nice:
-                try:
-                    os.setpriority(os.PRIO_PROCESS, 0, nice)
-                    with open("/proc/self/autogroup", "w") as f:
-                        f.write(str(nice))
-                except OSError:
-                    pass   # not permitted / no autogroups: run at normal priority
-
-        self.popen = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT,
-                                      env=self.env, start_new_session=True, preexec_fn=prio)
-        return self
-
-    @property
-    def pid(self) -> int:
-        assert self.popen is not None
-        return self.popen.pid
-
-    def running(self) -> bool:
-        return self.popen is not None and self.popen.poll() is None
-
-    def log(self) -> str:
-        try:
-            return self.log_path.read_text(errors="replace")
-        except OSError:
-            return ""
-
-    def stop(self, timeout_s: float = 15.0) -> int:
-        """SIGINT (Ctrl-C), wait; SIGKILL if it hangs (exit code then -9)."""
-        if self.popen is None:
-            return 0
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGINT)
-            try:
-                self.popen.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait(5)
-        self._log.close()
-        self.exit_code = self.popen.returncode
-        return self.exit_code
-
-    def clean(self) -> bool:
-        return self.exit_code in (0, -signal.SIGINT, 130) and "Traceback" not in self.log()
 
 
 #: the flight chain and the sim: the processes whose wake-ups the stale-state failsafe times
@@ -197,45 +118,36 @@ class Graph:
         self.config = cfg
         self.ports = dict(natnet_command=free_port(), natnet_data=free_port(),
                           mavlink=free_port())
-        self.procs: list[Proc] = []
+        self.procs: list[NodeProcess] = []
         self.logs = opts.out_dir / "logs"
 
     # --- commands ----------------------------------------------------------------------------
-    def ros_args(self, exe: str, params: dict[str, Any], remaps: dict[str, str] | None = None
-                 ) -> list[str]:
-        """--ros-args: vehicle file, the node's file, then our overrides as a file of their own.
-
-        The overrides go in a parameter file keyed ``/**/<node>`` after the node's own file: a
-        node-specific entry beats ``/**`` (and ``-p``) in rcl, so this is the way they always win.
-        """
-        args = ["--ros-args"]
-        if self.opts.namespace:
-            args += ["-r", f"__ns:={self.opts.namespace}"]
+    def params_files(self, exe: str) -> list[Path]:
+        """The vehicle file (vehicle nodes only), then the node's own ``config/<exe>.yaml``."""
         files = [self.config / f"{exe}.yaml"]
         if exe in VEHICLE_NODES:
             files.insert(0, self.config / "ductopus.yaml")
-        for f in files:
-            if f.is_file():
-                args += ["--params-file", str(f)]
+        return [f for f in files if f.is_file()]
+
+    def overrides(self, exe: str, params: dict[str, Any]) -> dict[str, Any]:
         merged = dict(params)
         merged.update(self.opts.extra_params.get(exe, {}))
+        return merged
+
+    def overrides_path(self, exe: str) -> Path:
+        return self.opts.out_dir / "params" / f"{exe}.yaml"
+
+    def ros_args(self, exe: str, params: dict[str, Any], remaps: dict[str, str] | None = None
+                 ) -> list[str]:
+        """--ros-args: vehicle file, the node's file, then our overrides as a file of their own
+        (keyed ``/**/<node>``, given last: see :func:`launcher.write_overrides`), as
+        :meth:`node` gives them; for a command line of its own (the composed benchmark)."""
+        files: list[Path] = self.params_files(exe)
+        merged = self.overrides(exe, params)
         if merged:
-            tree: dict[str, Any] = {}
-            for key, value in merged.items():
-                node = tree
-                *groups, leaf = key.split(".")
-                for g in groups:
-                    node = node.setdefault(g, {})
-                node[leaf] = value
-            path = self.opts.out_dir / "params" / f"{exe}.yaml"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            import yaml
-            path.write_text("# overrides written by demo_graph for this run\n" + yaml.safe_dump(
-                {f"/**/{exe}": {"ros__parameters": tree}}, sort_keys=False))
-            args += ["--params-file", str(path)]
-        for a, b in (remaps or {}).items():
-            args += ["-r", f"{a}:={b}"]
-        return args
+            files.append(write_overrides(self.overrides_path(exe), exe, merged, OVERRIDES_HEADER))
+        return ["--ros-args", *ros_arguments(namespace=self.opts.namespace, params_files=files,
+                                            remaps=remaps)[1:]]
 
     def safety_limits(self) -> dict[str, Any]:
         """The failsafe and watchdog limits this graph runs with (config files + overrides), for
@@ -297,25 +209,32 @@ class Graph:
             "mavlink_bridge": (bridge, {}),
         }
 
-    def command(self, exe: str) -> list[str]:
-        path = lib_dir() / exe
-        if not path.is_file():
-            raise FileNotFoundError(f"{path} is not installed: run scripts/setup")
+    def process(self, exe: str, cmd: Sequence[str] | None = None, **kwargs: Any) -> NodeProcess:
+        """A launcher for ``exe`` in this graph: its env, ``logs/<exe>.log``, 15 s to stop."""
+        kwargs.setdefault("nice", self.opts.other_nice)
+        return NodeProcess(exe, cmd=cmd, base_env=self.env, log_path=self.logs / f"{exe}.log",
+                           stop_timeout=15.0, **kwargs)
+
+    def node(self, exe: str, nice: int = 0, rt_priority: int = 0) -> NodeProcess:
+        """One of the graph's nodes with its parameter files, overrides and remaps."""
         params, remaps = self.node_params()[exe]
-        return [str(path), *self.ros_args(exe, params, remaps)]
+        return self.process(exe, params_files=self.params_files(exe),
+                            params=self.overrides(exe, params), remaps=remaps,
+                            namespace=self.opts.namespace, overrides_path=self.overrides_path(exe),
+                            overrides_header=OVERRIDES_HEADER, nice=nice, rt_priority=rt_priority)
 
-    def recorder_command(self) -> list[str]:
-        return [str(lib_dir() / "bag_record"), "-a", "-o", str(self.opts.out_dir / "bag"),
-                *(["--ros-args", "-r", f"__ns:={self.opts.namespace}"] if self.opts.namespace else [])]
+    def command(self, exe: str) -> list[str]:
+        return self.node(exe).cmd
 
-    def runner_command(self, scenario: str, extra: Sequence[str] = ()) -> list[str]:
+    def recorder(self) -> NodeProcess:
+        return self.process("bag_record", args=["-a", "-o", str(self.opts.out_dir / "bag")],
+                            namespace=self.opts.namespace)
+
+    def runner(self, scenario: str, extra: Sequence[str] = ()) -> NodeProcess:
         out = self.opts.out_dir
-        cmd = [str(lib_dir() / "scenario_runner"), scenario, "-o", str(out / "metrics.json"),
-               "--table", str(out / "results.txt"), "--stages", str(out / "stages.json"),
-               "--series", str(out / "series.npz"), *extra]
-        if self.opts.namespace:
-            cmd += ["--ros-args", "-r", f"__ns:={self.opts.namespace}"]
-        return cmd
+        return self.process("scenario_runner", namespace=self.opts.namespace, args=[
+            scenario, "-o", str(out / "metrics.json"), "--table", str(out / "results.txt"),
+            "--stages", str(out / "stages.json"), "--series", str(out / "series.npz"), *extra])
 
     # --- life cycle --------------------------------------------------------------------------
     def start(self, settle_s: float = 1.0) -> None:
@@ -327,12 +246,9 @@ class Graph:
             # held up by our software) one level above the flight software
             rt = 0 if exe not in chain or not self.opts.chain_rt_priority else (
                 self.opts.chain_rt_priority + 10 if exe == "sim" else self.opts.chain_rt_priority)
-            self.procs.append(Proc(exe, self.command(exe), self.logs / f"{exe}.log", self.env,
-                                   nice=nice, rt_priority=rt).start())
+            self.procs.append(self.node(exe, nice=nice, rt_priority=rt).start())
         if self.opts.record:
-            self.procs.append(Proc("bag_record", self.recorder_command(),
-                                   self.logs / "bag_record.log", self.env,
-                                   nice=self.opts.other_nice).start())
+            self.procs.append(self.recorder().start())
         deadline = time.monotonic() + settle_s
         while time.monotonic() < deadline:
             self.check_alive()
@@ -349,15 +265,13 @@ class Graph:
     def check_alive(self) -> None:
         for p in self.procs:
             if not p.running():
-                raise RuntimeError(f"{p.name} exited with {p.popen.returncode if p.popen else '?'} "
+                raise RuntimeError(f"{p.name} exited with {p.returncode} "
                                    f"right after start:\n{p.log()[-3000:]}")
 
     def run_scenario(self, scenario: str, extra: Sequence[str] = (), echo: bool = True,
                      timeout_s: float | None = None) -> int:
         """Run scenario_runner to its end (output echoed and kept in logs/scenario_runner.log)."""
-        runner = Proc("scenario_runner", self.runner_command(scenario, extra),
-                      self.logs / "scenario_runner.log", self.env, nice=self.opts.other_nice)
-        runner.start()
+        runner = self.runner(scenario, extra).start()
         pos = 0
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while True:
@@ -376,7 +290,7 @@ class Graph:
         runner.stop()
         return int(runner.exit_code if runner.exit_code is not None else 2)
 
-    def stop(self) -> list[Proc]:
+    def stop(self) -> list[NodeProcess]:
         """Recorder first, then the nodes in reverse start order; returns the unclean ones."""
         order = [p for p in self.procs if p.name == "bag_record"] + \
             [p for p in reversed(self.procs) if p.name != "bag_record"]
