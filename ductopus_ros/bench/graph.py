@@ -69,29 +69,22 @@ import numpy as np
 from ductopus_ros import names as N
 from ductopus_ros.bench import ROOT
 from ductopus_ros.bench import pipeline as BP
+from ductopus_ros.bench.graph_parts import CHAIN, CONTROL_HZ, MOCAP_HZ, SETPOINT_HZ
+from ductopus_ros.bench.graph_parts.counts import (
+    WIRING,
+    armed_now,
+    armed_share,
+    counter_delta,
+    messages,
+    mode_changes,
+    read_counts,
+    topic_counts,
+)
+from ductopus_ros.bench.graph_parts.report import print_details, print_table, report
 from ductopus_ros.tools.demo_graph import Graph, GraphOptions
 
-CONTROL_HZ = 200.0
-MOCAP_HZ = 120.0
-SETPOINT_HZ = 50.0
-CHAIN = ("mocap_ingest", "attitude_controller", "actuator_allocator", "slot_manager",
-         "mavlink_bridge")
-PROCS = ("sim",) + CHAIN + ("bag_record", "runner")
 TICK = os.sysconf("SC_CLK_TCK")
 SCHED_NAMES = {0: "OTHER", 1: "FIFO", 2: "RR", 3: "BATCH", 5: "IDLE", 6: "DEADLINE"}
-
-# process -> (topics in, topics out, diagnostics counters in, diagnostics counters out);
-# a counter is (node, key, fallback topic or None)
-WIRING = {
-    "mocap_ingest": ((), (N.STATE, N.MOCAP_POSE), (("mocap_ingest", "samples", N.STATE),), ()),
-    "attitude_controller": ((N.STATE, N.ACTUATORS, N.SETPOINT), (N.WRENCH, N.ESO), (), ()),
-    "actuator_allocator": ((N.WRENCH, N.ESO), (N.ACTUATORS,), (), ()),
-    "mavlink_bridge": ((N.ACTUATORS, N.ESO, N.MOCAP_POSE, N.MAGNETS), (N.BOARD_STATUS, N.RC_JOY),
-                       (("mavlink_bridge", "received", None),),
-                       (("mavlink_bridge", "actuator_frames_sent", N.ACTUATORS),)),
-    "slot_manager": ((N.ESO, N.BOARD_STATUS), (N.SLOT_STATE, N.MAGNETS), (), ()),
-}
-
 
 def log(s: str) -> None:
     print(s, flush=True)
@@ -196,132 +189,6 @@ class Runner:
     def close(self) -> None:
         self.node.destroy_node()
         self.rclpy.try_shutdown()
-
-
-# ----------------------------------------------------------------------------- bag reading
-def read_counts(bag: Path, windows: dict[str, tuple[float, float]], flying: tuple[float, float]
-                ) -> tuple[dict[str, dict[str, int]], dict[str, list[tuple[float, dict]]],
-                           list[tuple[float, float]]]:
-    """Per window: messages per topic by publish time; diagnostics per node (time, values);
-    sim truth (time, altitude up) in the flying window."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    counts = {w: {} for w in windows}
-    diags: dict[str, list[tuple[float, dict]]] = {}
-    height: list[tuple[float, float]] = []
-    decoder = DecoderFactory()
-    decoders: dict[int, object] = {}
-    for f in sorted(bag.glob("*.mcap")):
-        with open(f, "rb") as fh:
-            for schema, ch, m in make_reader(fh).iter_messages():
-                t = (m.publish_time or m.log_time) * 1e-9
-                topic = ch.topic.lstrip("/")
-                for w, (a, b) in windows.items():
-                    if a <= t < b:
-                        counts[w][topic] = counts[w].get(topic, 0) + 1
-                want_diag = ch.topic == N.DIAGNOSTICS
-                want_h = topic == N.SIM_TRUE_STATE and flying[0] <= t < flying[1]
-                if not (want_diag or want_h):
-                    continue
-                dec = decoders.get(schema.id)
-                if dec is None:
-                    dec = decoders[schema.id] = decoder.decoder_for(ch.message_encoding, schema)
-                msg = dec(m.data)
-                if want_h:
-                    height.append((t, -msg.position.z))
-                    continue
-                for st in msg.status:
-                    if not st.name.startswith("/") or st.name.count("/") != 1:
-                        continue      # another (namespaced) graph's node
-                    node = st.name[1:]
-                    diags.setdefault(node, []).append(
-                        ((m.log_time) * 1e-9, {kv.key: kv.value for kv in st.values}))
-    return counts, diags, height
-
-
-def counter_delta(diags: dict[str, list[tuple[float, dict]]], node: str, key: str,
-                  a: float, b: float) -> float | None:
-    """Increase of a cumulative diagnostics counter over [a, b] (linear between the 1 Hz samples)."""
-    pts = []
-    for t, v in diags.get(node, []):
-        try:
-            pts.append((t, float(v[key])))
-        except (KeyError, ValueError):
-            continue
-    if len(pts) < 2 or pts[0][0] > a + 1.5 or pts[-1][0] < b - 1.5:
-        return None
-    ts, vs = np.array(pts).T
-    return float(np.interp(b, ts, vs) - np.interp(a, ts, vs))
-
-
-#: topics whose count comes from the publisher's own counter (the recorder misses best-effort
-#: samples under load); everything else is counted in the bag
-TOPIC_COUNTERS = {N.STATE: ("mocap_ingest", "accepted"), N.MOCAP_POSE: ("mocap_ingest", "accepted"),
-                  N.ACTUATORS: ("actuator_allocator", "commands")}
-
-
-def topic_counts(bag_counts: dict[str, int], diags: dict, a: float, b: float,
-                 setpoints: int) -> tuple[dict[str, float], dict[str, str]]:
-    out: dict[str, float] = {t: float(n) for t, n in bag_counts.items()}
-    src = {t: "bag" for t in out}
-    for topic, (node, key) in TOPIC_COUNTERS.items():
-        d = counter_delta(diags, node, key, a, b)
-        if d is not None:
-            out[topic], src[topic] = d, f"{node}.{key}"
-    out[N.SETPOINT], src[N.SETPOINT] = float(setpoints), "runner"
-    return out, src
-
-
-def messages(proc: str, counts: dict[str, float], diags: dict, a: float, b: float
-             ) -> tuple[float, float, list[str]]:
-    tin, tout, cin, cout = WIRING[proc]
-    notes = []
-    n_in = float(sum(counts.get(t, 0) for t in tin))
-    n_out = float(sum(counts.get(t, 0) for t in tout))
-    for group, side in ((cin, "in"), (cout, "out")):
-        for node, key, fallback in group:
-            d = counter_delta(diags, node, key, a, b)
-            if d is None:
-                d = float(counts.get(fallback, 0)) if fallback else 0.0
-                notes.append(f"{node}.{key} missing: used {fallback or 0}")
-            if side == "in":
-                n_in += d
-            else:
-                n_out += d
-    return n_in, n_out, notes
-
-
-# ----------------------------------------------------------------------------- modes
-def mode_changes(log_path: Path) -> list[tuple[float, str, str]]:
-    """(wall time, from, to) of every 'mode A -> B' line in the controller's log."""
-    import re
-
-    pat = re.compile(r"\[(\d+\.\d+)\] \[[^\]]*attitude_controller\]: mode (\w+) -> (\w+)")
-    try:
-        text = log_path.read_text(errors="replace")
-    except OSError:
-        return []
-    return [(float(m.group(1)), m.group(2), m.group(3)) for m in pat.finditer(text)]
-
-
-def armed_share(changes: list[tuple[float, str, str]], a: float, b: float) -> tuple[float, list]:
-    """Fraction of [a, b] in ARMED, and the changes inside the window."""
-    mode, t, armed = "DISARMED", a, 0.0
-    for tc, _, to in changes:
-        if tc <= a:
-            mode = to
-    inside = [c for c in changes if a < c[0] < b]
-    for tc, _, to in inside:
-        armed += (tc - t) if mode == "ARMED" else 0.0
-        mode, t = to, tc
-    armed += (b - t) if mode == "ARMED" else 0.0
-    return armed / max(b - a, 1e-9), [(round(tc - a, 2), f"{fr}->{to}") for tc, fr, to in inside]
-
-
-def armed_now(log_path: Path) -> bool:
-    ch = mode_changes(log_path)
-    return bool(ch) and ch[-1][2] == "ARMED"
 
 
 def take_off(runner: "Runner", log_path: Path, settle_s: float, tries: int = 3) -> list[str]:
@@ -489,89 +356,6 @@ def latency_part(out: Path, seconds: float) -> dict:
     return res
 
 
-# ----------------------------------------------------------------------------- report
-def fmt(x: float | None, spec: str = ".1f") -> str:
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
-
-
-def report(cpu: dict, lat: dict) -> list[list[str]]:
-    rows: list[list[str]] = []
-    ph = cpu.get("phases", {})
-    idle, fly = ph.get("idle"), ph.get("flying")
-
-    def pct(phase: dict | None, keys) -> float | None:
-        if not phase:
-            return None
-        return sum(phase["cpu_pct"][k] for k in keys)
-
-    def goal(v: float | None, limit: float) -> str:
-        return "? (not measured or did not fly)" if v is None else ("met" if v <= limit else "NOT met")
-
-    def flew(phase: dict | None) -> bool:
-        return bool(phase) and phase.get("armed_share", 0.0) > 0.999
-
-    cpu_flew = flew(fly)
-
-    for k in PROCS:
-        rows.append([f"CPU % {k}", fmt(pct(idle, [k])), fmt(pct(fly, [k])), "", ""])
-    sums = [("onboard chain", CHAIN, 20.0, 40.0), ("sim", ("sim",), 25.0, 25.0),
-            ("whole graph", PROCS, 100.0, 100.0)]
-    for label, keys, g_idle, g_fly in sums:
-        vi, vf = pct(idle, keys), pct(fly, keys)
-        gtxt = f"idle <= {g_idle:.0f}, flying <= {g_fly:.0f}" if g_idle != g_fly else f"<= {g_fly:.0f}"
-        rows.append([f"CPU % sum {label}", fmt(vi), fmt(vf), gtxt,
-                     f"idle {goal(vi, g_idle)} / flying " +
-                     (goal(vf, g_fly) if cpu_flew else "not judged (did not fly)")])
-    for k in CHAIN:
-        cell = []
-        for phase in (idle, fly):
-            m = (phase or {}).get("msgs", {}).get(k)
-            cell.append("-" if not m else f"{fmt(m['us_per_msg'], '.0f')} ({m['in'] + m['out']:.0f} msgs)")
-        rows.append([f"CPU us/msg {k}", cell[0], cell[1], "", ""])
-    def share(phase: dict | None) -> str:
-        return "-" if not phase or "armed_share" not in phase else f"{100 * phase['armed_share']:.0f} %"
-
-    fs = (fly or {}).get("armed_share")
-    rows.append(["CPU part: controller ARMED share of window", share(idle), share(fly),
-                 "flying 100 %", "-" if fs is None else ("flying phase valid" if fs > 0.999 else
-                                                          "flying phase NOT valid (failsafe)")])
-    lp = lat.get("phases", {})
-    li, lf = lp.get("idle"), lp.get("flying")
-    ls = (lf or {}).get("armed_share")
-    rows.append(["latency part: controller ARMED share of window", share(li), share(lf),
-                 "flying 100 %", "-" if ls is None else ("flying phase valid" if ls > 0.999 else
-                                                          "flying phase NOT valid (failsafe)")])
-
-    def lat_cell(r: dict | None, key: str) -> str:
-        if not r:
-            return "-"
-        L = r[key]
-        return f"{fmt(L['p50'], '.2f')} / {fmt(L['p99'], '.2f')} / {fmt(L['max'], '.2f')} (n {L['n']})"
-
-    lf99 = lf["latency_ms"]["p99"] if flew(lf) else None
-    gf99 = lf["gap_ms"]["p99"] if flew(lf) else None
-    rows.append(["pose -> MAVLink latency p50 / p99 / max (ms)", lat_cell(li, "latency_ms"),
-                 lat_cell(lf, "latency_ms"), "flying p99 <= 2",
-                 "flying " + goal(None if lf99 is None or math.isnan(lf99) else lf99, 2.0)])
-    rows.append(["actuator frame gap p50 / p99 / max (ms)", lat_cell(li, "gap_ms"),
-                 lat_cell(lf, "gap_ms"), "flying p99 <= 5.5 (idle: 10 Hz by design)",
-                 "flying " + goal(None if gf99 is None or math.isnan(gf99) else gf99,
-                                  1e3 / CONTROL_HZ + 0.5)])
-    return rows
-
-
-def print_table(header: list[str], rows: list[list[str]]) -> None:
-    w = [max(len(str(r[i])) for r in rows + [header]) for i in range(len(header))]
-
-    def line(r: list[str]) -> str:
-        return "  ".join(str(c).ljust(w[i]) for i, c in enumerate(r))
-
-    log(line(header))
-    log("  ".join("-" * x for x in w))
-    for r in rows:
-        log(line(r))
-
-
 def quiet_domain(first: int, tries: int = 6, listen_s: float = 2.0) -> tuple[int, list[str]]:
     """The first domain from `first` on (step 7) in which no other ROS node is seen on this host."""
     import rclpy
@@ -620,44 +404,7 @@ def main() -> int:
     lat = latency_part(out / "latency", opts.seconds)
     load1 = os.getloadavg()
 
-    log("")
-    for part, r in (("cpu", cpu), ("latency", lat)):
-        log(f"[{part}] scheduling: " + ", ".join(f"{k} {v}" for k, v in r.get("scheduling", {}).items()))
-        bad = {k: v for k, v in r.get("exits", {}).items() if k in r.get("unclean", [])}
-        log(f"[{part}] exits after SIGINT: " + ("all clean" if not r.get("unclean") else
-                                               f"NOT CLEAN {bad} (logs in {out / part / 'logs'})"))
-        for e in r.get("errors", []):
-            log(f"[{part}] error: {e}")
-    for phase, ph in cpu.get("phases", {}).items():
-        if "msgs" not in ph:
-            continue
-        log(f"[cpu] {phase} {ph['window_s']:.1f} s: messages per topic (source) " + ", ".join(
-            f"{t} {n:.0f} ({ph['count_source'][t]})" for t, n in sorted(ph["topic_counts"].items())
-            if not t.startswith("ductopus")))
-        for proc, m in ph["msgs"].items():
-            log(f"[cpu] {phase} {proc}: {m['in']:.0f} in + {m['out']:.0f} out, "
-                f"{ph['cpu_s'][proc] * 1e3:.0f} ms CPU -> {fmt(m['us_per_msg'], '.0f')} us/msg"
-                + (f" ({'; '.join(m['notes'])})" if m["notes"] else ""))
-        bc = ph["bag_check_state"]
-        log(f"[cpu] {phase}: recorder check: state in bag {bc['bag']} vs ingest 'accepted' "
-            f"{fmt(bc['ingest_accepted'], '.0f')}; controller ARMED {100 * ph['armed_share']:.0f} % "
-            f"of the window, mode changes in it (s from start) {ph['mode_changes']}; ingest counters "
-            + ", ".join(f"{k} {fmt(v, '.0f')}" for k, v in ph["ingest_counters"].items()))
-    fh = cpu.get("phases", {}).get("flying", {}).get("height_m")
-    if fh:
-        log(f"[cpu] flying height (sim truth): mean {fh['mean']:.3f} m, min {fh['min']:.3f}, "
-            f"max {fh['max']:.3f} (n {fh['n']})")
-    for part, r in (("cpu", cpu), ("latency", lat)):
-        if r.get("take_off"):
-            log(f"[{part}] take-off: " + "; ".join(r["take_off"]))
-        if r.get("controller_mode_changes"):
-            log(f"[{part}] controller mode changes (s from the idle window start): "
-                f"{r['controller_mode_changes']}")
-    for phase, r in lat.get("phases", {}).items():
-        log(f"[latency] {phase}: controller ARMED {100 * r['armed_share']:.0f} % of the window, "
-            f"changes {r['mode_changes']}; {r['actuator_frames']} actuator frames, "
-            f"{r['frames_sent']} NatNet frames, hops p50 ingest {r['ingest_ms']['p50']:.2f} / "
-            f"ctl+alloc {r['control_alloc_ms']['p50']:.2f} / bridge+udp {r['bridge_udp_ms']['p50']:.2f} ms")
+    print_details(cpu, lat, out)
     log(f"machine load average {load0[0]:.1f} -> {load1[0]:.1f} on {os.cpu_count()} cores "
         f"(shared machine: figures are noisy)")
     log("")
