@@ -2,8 +2,9 @@
 
     python -m ductopus_ros.bench.graph [--seconds 20] [--json out.json] [--out output/bench_graph]
 
-Everything runs at NORMAL scheduling (SCHED_OTHER, nice 0; checked and printed from
-/proc/<pid>/stat), the demo graph at 200 Hz control / 120 Hz mocap. Two parts, each with an
+Everything runs at NORMAL scheduling (SCHED_OTHER) with the demo's nice weights (flight chain
+and sim -5 where permitted, the rest +5; checked and printed from /proc/<pid>/stat), the demo
+graph at 200 Hz control / 120 Hz mocap. Two parts, each with an
 **idle** phase (graph up, vehicle disarmed on the ground, mocap streaming) and a **flying**
 phase (armed, altitude hold at 1 m):
 
@@ -212,9 +213,9 @@ def take_off(runner: "Runner", log_path: Path, settle_s: float, tries: int = 3) 
 def cpu_part(out: Path, seconds: float) -> dict:
     shutil.rmtree(out, ignore_errors=True)   # the recorder refuses an existing bag folder
     out.mkdir(parents=True, exist_ok=True)
+    # the demo's scheduling: normal (SCHED_OTHER), its default nice weights
     graph = Graph(GraphOptions(out_dir=out, record=True, control_rate_hz=CONTROL_HZ,
-                               mocap_rate_hz=MOCAP_HZ, chain_rt_priority=0, chain_nice=0,
-                               other_nice=0))
+                               mocap_rate_hz=MOCAP_HZ, chain_rt_priority=0))
     res: dict = {"phases": {}, "errors": []}
     runner = None
     windows: dict[str, tuple[float, float]] = {}
@@ -298,8 +299,7 @@ def latency_part(out: Path, seconds: float) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
     graph = Graph(GraphOptions(out_dir=out, record=False, nodes=CHAIN, control_rate_hz=CONTROL_HZ,
-                               mocap_rate_hz=MOCAP_HZ, chain_rt_priority=0, chain_nice=0,
-                               other_nice=0))
+                               mocap_rate_hz=MOCAP_HZ, chain_rt_priority=0))
     res: dict = {"phases": {}, "errors": []}
     ends = BP.Ends(MOCAP_HZ, graph.ports["natnet_command"], graph.ports["mavlink"]).start()
     runner = None
@@ -309,7 +309,7 @@ def latency_part(out: Path, seconds: float) -> dict:
             graph.start(settle_s=0.5)
             graph.procs.append(graph.process(
                 "bag_record", args=["-o", str(out / "bag"), N.STATE, N.ACTUATORS],
-                ros_args=False, nice=0).start())
+                ros_args=False, nice=GraphOptions.other_nice).start())
             runner = Runner()
             if runner.wait_for_state() < 20:
                 raise RuntimeError(f"no state within 40 s; logs in {graph.logs}")
