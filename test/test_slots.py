@@ -1,4 +1,4 @@
-"""Unit tests of core/payload/slot_manager.py: the slot manager's decisions without ROS (paper Sec. IV)."""
+"""Unit tests of core/payload/: the slot manager's decisions without ROS (paper Sec. IV)."""
 from __future__ import annotations
 
 import dataclasses
@@ -9,8 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ductopus_ros.core.payload import slot_manager as S
 from ductopus_ros.core.payload.attachment import hold_margin_n, load_torque_frd
+from ductopus_ros.core.payload.slot_manager import SlotManager
+from ductopus_ros.core.payload.slot_params import SlotManagerParams
+from ductopus_ros.core.payload.slot_state import Level, LoadStatus, MagnetPhase, SlotRecord
+from ductopus_ros.core.payload.state_file import StateFileError, default_state_file, load_state, save_state
+from ductopus_ros.core.payload.torque_steps import EsoSample
 from ductopus_ros.core.util import params as P
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
@@ -18,8 +22,8 @@ G = 9.81
 RELEASE, MAGNETISE = 0, 1
 
 
-def make(vehicle: P.VehicleParams | None = None, board=(0.0,) * 8, **kw) -> S.SlotManager:
-    m = S.SlotManager(vehicle or P.VehicleParams(), S.SlotManagerParams(**kw))
+def make(vehicle: P.VehicleParams | None = None, board=(0.0,) * 8, **kw) -> SlotManager:
+    m = SlotManager(vehicle or P.VehicleParams(), SlotManagerParams(**kw))
     m.adopt(0.0, board=board)
     return m
 
@@ -114,7 +118,7 @@ def test_80g_single_slot_is_refused_naming_slot_limit_and_excess():
     forced = m.request(1, MAGNETISE, 0.080, force=True)
     assert forced.success and "FORCED" in forced.message
     # A forced overload never drops to the (too weak) hold duty.
-    assert m.duty(m.slot(1), 10.0) == m.p.pull_in_duty
+    assert m.duty(m.slot(1), 10.0) == m.params.pull_in_duty
 
 
 @pytest.mark.parametrize("slot,action,mass,paired,needle", [
@@ -152,7 +156,7 @@ def test_magnetising_a_held_slot_is_refused_and_names_a_free_slot():
 
 
 def test_requests_before_adoption_are_refused():
-    m = S.SlotManager(P.VehicleParams(), S.SlotManagerParams())
+    m = SlotManager(P.VehicleParams(), SlotManagerParams())
     r = m.request(1, MAGNETISE, 0.02)
     assert not r.success and "still adopting" in r.message
     assert not m.release_all(0.0).success
@@ -206,16 +210,16 @@ def test_hit_and_hold_full_duty_for_pull_in_time_then_hold_duty_then_zero_on_rel
     assert m.capacity_kg(1) == pytest.approx(0.036, abs=0.001)  # capacity scales with hold duty
     m.request(2, MAGNETISE, 0.020, now_s=10.0)
     s = m.slot(2)
-    assert m.duty(s, 10.0) == 1.0 and m.phase(s, 10.29) == S.MagnetPhase.PULL_IN
-    assert m.duty(s, 10.31) == pytest.approx(0.6) and m.phase(s, 10.31) == S.MagnetPhase.HOLD
+    assert m.duty(s, 10.0) == 1.0 and m.phase(s, 10.29) == MagnetPhase.PULL_IN
+    assert m.duty(s, 10.31) == pytest.approx(0.6) and m.phase(s, 10.31) == MagnetPhase.HOLD
     assert m.duties(11.0) == (0.0, 0.6, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     m.request(2, RELEASE, now_s=12.0)
-    assert m.duties(12.0) == (0.0,) * 8 and m.phase(s, 12.0) == S.MagnetPhase.OFF
+    assert m.duties(12.0) == (0.0,) * 8 and m.phase(s, 12.0) == MagnetPhase.OFF
 
 
 def test_hold_duty_above_pull_in_duty_is_a_parameter_error():
     with pytest.raises(P.ParameterError, match="hold_duty = 0.9: expected <= pull_in_duty = 0.5"):
-        S.SlotManagerParams(pull_in_duty=0.5, hold_duty=0.9)
+        SlotManagerParams(pull_in_duty=0.5, hold_duty=0.9)
 
 
 # ---- estimation from the ESO disturbance torque ------------------------------------------------
@@ -236,7 +240,7 @@ class EsoSignal:
     def add(self, mass_kg: float, slots) -> None:
         self.target = self.target + load_torque_frd(mass_kg, slots, P.SlotParams())[:2]
 
-    def run(self, m: S.SlotManager, seconds: float, armed: bool = True, nan_every: int = 0):
+    def run(self, m: SlotManager, seconds: float, armed: bool = True, nan_every: int = 0):
         changed_at = []
         for i in range(int(round(seconds * 200))):
             self.t += 0.005
@@ -244,7 +248,7 @@ class EsoSignal:
             v = self.tau + self.rng.normal(0.0, self.noise, 2)
             if nan_every and i % nan_every == 0:
                 v = np.array([math.nan, v[1]])
-            if m.on_eso(S.EsoSample(self.t, armed, (v[0], v[1], 0.0)), self.t):
+            if m.on_eso(EsoSample(self.t, armed, (v[0], v[1], 0.0)), self.t):
                 changed_at.append(self.t)
         return changed_at
 
@@ -254,14 +258,14 @@ def test_estimates_25g_on_slot_1_within_10_percent_in_under_2s():
     m.request(1, MAGNETISE, 0.0)
     sig = EsoSignal()
     sig.run(m, 2.0)
-    assert m.slot(1).load == S.LoadStatus.NONE
+    assert m.slot(1).load == LoadStatus.NONE
     t0 = sig.t
     sig.add(0.025, (1,))
     changed = sig.run(m, 3.0)
     assert changed, "no load seen"
     assert changed[0] - t0 < 2.0
     s = m.slot(1)
-    assert s.load == S.LoadStatus.ATTACHED
+    assert s.load == LoadStatus.ATTACHED
     assert s.estimated_mass_kg == pytest.approx(0.025, rel=0.10)
     assert m.view(sig.t).estimated_disturbance_mass_kg == pytest.approx(0.025, rel=0.10)
     assert "slot 1" in m.last_event
@@ -276,7 +280,7 @@ def test_estimated_slot_follows_the_torque_direction(slot, mass):
     sig.run(m, 1.5)
     sig.add(mass, (slot,))
     sig.run(m, 3.0)
-    attached = [s.number for s in m.slots if s.load == S.LoadStatus.ATTACHED]
+    attached = [s.number for s in m.slots if s.load == LoadStatus.ATTACHED]
     assert attached == [slot]
     assert m.slot(slot).estimated_mass_kg == pytest.approx(mass, rel=0.10)
 
@@ -289,8 +293,8 @@ def test_paired_load_is_estimated_on_both_slots():
     sig.run(m, 1.5)
     sig.add(0.090, (2, 3))
     sig.run(m, 3.0)
-    assert m.slot(2).load == m.slot(3).load == S.LoadStatus.ATTACHED
-    assert m.slot(6).load == S.LoadStatus.EXPECTED
+    assert m.slot(2).load == m.slot(3).load == LoadStatus.ATTACHED
+    assert m.slot(6).load == LoadStatus.EXPECTED
     assert m.slot(2).estimated_mass_kg == pytest.approx(0.090, rel=0.10)
 
 
@@ -301,17 +305,17 @@ def test_unexpected_drop_while_magnet_on_is_detected_and_the_magnet_stays_on():
     sig.run(m, 1.5)
     sig.add(0.045, (3,))
     sig.run(m, 3.0)
-    assert m.slot(3).load == S.LoadStatus.ATTACHED
+    assert m.slot(3).load == LoadStatus.ATTACHED
     m.drain_events()
     sig.add(-0.045, (3,))  # the load slips off
     sig.run(m, 3.0)
     s = m.slot(3)
-    assert s.load == S.LoadStatus.DROPPED and s.on
+    assert s.load == LoadStatus.DROPPED and s.on
     assert m.duty(s, sig.t) > 0.0
     assert "UNEXPECTED DROP on slot 3" in m.last_event
     level, text = m.health()
-    assert level == S.Level.WARN and "slot 3" in text
-    assert any(e.level == S.Level.WARN and "DROP" in e.text for e in m.drain_events())
+    assert level == Level.WARN and "slot 3" in text
+    assert any(e.level == Level.WARN and "DROP" in e.text for e in m.drain_events())
     assert m.view(sig.t).total_load_kg == 0.0
 
 
@@ -325,7 +329,7 @@ def test_requested_release_is_confirmed_not_reported_as_a_drop():
     m.request(5, RELEASE, now_s=sig.t)
     sig.add(-0.035, (5,))
     sig.run(m, 2.0)
-    assert m.slot(5).load == S.LoadStatus.NONE
+    assert m.slot(5).load == LoadStatus.NONE
     assert "ESO confirms the released 35.0 g load left slot 5" in m.last_event
     assert not m.warnings
 
@@ -338,11 +342,11 @@ def test_undeclared_load_above_capacity_or_balance_is_warned_about():
     sig.add(0.075, (3,))  # a person hangs 75 g on one magnet (the sim would drop it; here: seen)
     sig.run(m, 3.0)
     events = [e for e in m.drain_events() if "load attached on slot 3" in e.text]
-    assert events and events[-1].level == S.Level.WARN
+    assert events and events[-1].level == Level.WARN
     assert "ABOVE the 60.0 g hold capacity" in events[-1].text
     assert "% of the vane authority (limit 80 %)" in events[-1].text
     # The known mass is now above the hold-duty capacity: the magnet stays at pull-in duty.
-    assert m.duty(m.slot(3), sig.t) == m.p.pull_in_duty
+    assert m.duty(m.slot(3), sig.t) == m.params.pull_in_duty
     summary = m.slot_summary(sig.t)
     assert summary["slot3"].startswith("HOLD, ATTACHED, duty 1.00, estimated 7")
     assert summary["slot1"] == "OFF, NONE, duty 0.00"
@@ -355,7 +359,7 @@ def test_step_on_a_slot_that_is_not_magnetised_is_not_attributed():
     sig.run(m, 1.5)
     sig.add(0.040, (5,))  # something pulls on the tail; slot 5 is off
     sig.run(m, 3.0)
-    assert m.slot(1).load == S.LoadStatus.NONE
+    assert m.slot(1).load == LoadStatus.NONE
     assert "unexplained disturbance step" in m.last_event and "nearest slot 5" in m.last_event
 
 
@@ -368,7 +372,7 @@ def test_noise_and_slow_drift_give_no_detection_in_60s():
         sig.target = sig.target + np.array([0.0002, -0.0001])  # 0.2 mN m per second drift
         changed += sig.run(m, 1.0)
     assert changed == []
-    assert m.slot(1).load == S.LoadStatus.NONE
+    assert m.slot(1).load == LoadStatus.NONE
 
 
 def test_estimator_is_off_while_disarmed_and_drops_nan_samples():
@@ -377,10 +381,10 @@ def test_estimator_is_off_while_disarmed_and_drops_nan_samples():
     sig = EsoSignal(seed=8)
     sig.add(0.025, (1,))
     assert sig.run(m, 3.0, armed=False) == []
-    assert not m.detector.active
+    assert not m.estimator_active
     sig.run(m, 1.0, nan_every=10)
-    assert m.detector.rejected == 20
-    assert m.slot(1).load == S.LoadStatus.NONE  # the load was there before the baseline
+    assert m.eso_samples_rejected == 20
+    assert m.slot(1).load == LoadStatus.NONE  # the load was there before the baseline
 
 
 def test_filter_time_constant_sets_the_detection_delay():
@@ -402,11 +406,11 @@ def test_filter_time_constant_sets_the_detection_delay():
 # ---- adoption and the board ----------------------------------------------------------------------
 
 def test_adoption_board_is_truth_for_on_off_details_from_previous_state():
-    m = S.SlotManager(P.VehicleParams(), S.SlotManagerParams())
-    prev = [S.SlotRecord(1, True, int(S.LoadStatus.ATTACHED), 0.025, 0.026, 0),
-            S.SlotRecord(2, True, int(S.LoadStatus.ATTACHED), 0.09, math.nan, 3),
-            S.SlotRecord(3, True, int(S.LoadStatus.ATTACHED), 0.09, math.nan, 2),
-            S.SlotRecord(6, True, int(S.LoadStatus.EXPECTED), 0.03, math.nan, 0)]
+    m = SlotManager(P.VehicleParams(), SlotManagerParams())
+    prev = [SlotRecord(1, True, int(LoadStatus.ATTACHED), 0.025, 0.026, 0),
+            SlotRecord(2, True, int(LoadStatus.ATTACHED), 0.09, math.nan, 3),
+            SlotRecord(3, True, int(LoadStatus.ATTACHED), 0.09, math.nan, 2),
+            SlotRecord(6, True, int(LoadStatus.EXPECTED), 0.03, math.nan, 0)]
     board = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # slot 6 is OFF on the board
     text = m.adopt(5.0, board=board, previous=prev)
     assert [s.number for s in m.slots if s.on] == [1, 2, 3]
@@ -418,18 +422,18 @@ def test_adoption_board_is_truth_for_on_off_details_from_previous_state():
 
 
 def test_adoption_without_board_keeps_what_the_state_file_says_on():
-    m = S.SlotManager(P.VehicleParams(), S.SlotManagerParams(hold_duty=0.8))
-    saved = [S.SlotRecord(k, k == 4, int(S.LoadStatus.ATTACHED) if k == 4 else 0,
+    m = SlotManager(P.VehicleParams(), SlotManagerParams(hold_duty=0.8))
+    saved = [SlotRecord(k, k == 4, int(LoadStatus.ATTACHED) if k == 4 else 0,
                           0.03 if k == 4 else math.nan) for k in range(1, 9)]
     m.adopt(0.0, saved=saved, reason="adoption timeout")
-    assert m.slot(4).on and m.slot(4).load == S.LoadStatus.ATTACHED
+    assert m.slot(4).on and m.slot(4).load == LoadStatus.ATTACHED
     # Adopted magnets restart at pull-in duty: the hold force never goes down.
     assert m.duties(0.0)[3] == 1.0 and m.duties(1.0)[3] == 0.8
     assert m.magnet_output_allowed()
 
 
 def test_nothing_known_means_nothing_published_until_a_request():
-    m = S.SlotManager(P.VehicleParams(), S.SlotManagerParams())
+    m = SlotManager(P.VehicleParams(), SlotManagerParams())
     assert not m.magnet_output_allowed()
     m.adopt(5.0, reason="adoption timeout")
     assert not m.magnet_output_allowed()
@@ -445,55 +449,55 @@ def test_board_that_keeps_reporting_off_marks_fault_and_link_loss_changes_nothin
     m.request(2, MAGNETISE, 0.02, now_s=0.0)
     m.on_board([0.0] * 8, True, 0.1)
     m.tick(0.2)
-    assert m.phase(m.slot(2), 0.2) == S.MagnetPhase.PULL_IN
+    assert m.phase(m.slot(2), 0.2) == MagnetPhase.PULL_IN
     m.tick(1.2)
-    assert m.phase(m.slot(2), 1.2) == S.MagnetPhase.FAULT and m.health()[0] == S.Level.ERROR
+    assert m.phase(m.slot(2), 1.2) == MagnetPhase.FAULT and m.health()[0] == Level.ERROR
     assert m.duties(1.2)[1] == 1.0  # the command keeps going
     m.on_board([0.0, 1.0] + [0.0] * 6, True, 1.3)
-    assert m.phase(m.slot(2), 1.3) == S.MagnetPhase.HOLD
+    assert m.phase(m.slot(2), 1.3) == MagnetPhase.HOLD
     before = m.duties(2.0)
     m.on_board([math.nan] * 8, False, 2.0)
-    assert m.duties(2.0) == before and m.health()[0] == S.Level.WARN
+    assert m.duties(2.0) == before and m.health()[0] == Level.WARN
     # A relay stuck ON after a requested release: WARN, cleared when the board confirms OFF.
     m.on_board([0.0, 1.0] + [0.0] * 6, True, 3.0)
     m.request(2, RELEASE, now_s=3.0)
     m.on_board([0.0, 1.0] + [0.0] * 6, True, 3.1)
     m.tick(4.2)
-    assert m.health() == (S.Level.WARN, "slot 2: released, but the board still reports the magnet ON")
+    assert m.health() == (Level.WARN, "slot 2: released, but the board still reports the magnet ON")
     m.on_board([0.0] * 8, True, 4.3)
-    assert m.health()[0] == S.Level.OK
+    assert m.health()[0] == Level.OK
     # The bridge gives up on slot 5's command (BoardStatus.magnet_fault_mask bit 4): FAULT at once.
     m.request(5, MAGNETISE, 0.0, now_s=5.0)
     m.on_board([0.0] * 8, True, 5.1, fault_mask=1 << 4)
-    assert m.phase(m.slot(5), 5.1) == S.MagnetPhase.FAULT and m.health()[0] == S.Level.ERROR
+    assert m.phase(m.slot(5), 5.1) == MagnetPhase.FAULT and m.health()[0] == Level.ERROR
     assert "slot 5: the board did not confirm" in m.health()[1]
     m.on_board([0.0] * 4 + [1.0] + [0.0] * 3, True, 5.5, fault_mask=0)
-    assert m.phase(m.slot(5), 5.5) == S.MagnetPhase.HOLD and m.health()[0] == S.Level.OK
+    assert m.phase(m.slot(5), 5.5) == MagnetPhase.HOLD and m.health()[0] == Level.OK
 
 
 # ---- state file ---------------------------------------------------------------------------------
 
 def test_state_file_round_trip_is_atomic_and_bad_files_are_refused(tmp_path):
     path = tmp_path / "sub" / "slots.json"
-    recs = [S.SlotRecord(1, True, 2, 0.025, 0.024, 0), S.SlotRecord(2, False)]
-    S.save_state(path, recs, 1000.0)
+    recs = [SlotRecord(1, True, 2, 0.025, 0.024, 0), SlotRecord(2, False)]
+    save_state(path, recs, 1000.0)
     assert [p.name for p in path.parent.iterdir()] == ["slots.json"]  # no temp file left
-    back = S.load_state(path, 1010.0, 60.0, 8)
+    back = load_state(path, 1010.0, 60.0, 8)
     assert back[0] == recs[0] and back[1].slot == 2 and math.isnan(back[1].declared_mass_kg)
-    assert S.load_state(tmp_path / "absent.json", 0.0, 60.0, 8) is None
-    with pytest.raises(S.StateFileError, match="s old"):
-        S.load_state(path, 2000.0, 60.0, 8)
+    assert load_state(tmp_path / "absent.json", 0.0, 60.0, 8) is None
+    with pytest.raises(StateFileError, match="s old"):
+        load_state(path, 2000.0, 60.0, 8)
     path.write_text(path.read_text()[:25])
-    with pytest.raises(S.StateFileError, match="not valid JSON"):
-        S.load_state(path, 1010.0, 60.0, 8)
+    with pytest.raises(StateFileError, match="not valid JSON"):
+        load_state(path, 1010.0, 60.0, 8)
     path.write_text(json.dumps({"version": 1, "written_unix_s": 1000.0, "slots": [{"slot": 9, "on": True}]}))
-    with pytest.raises(S.StateFileError, match="slot 9 out of range"):
-        S.load_state(path, 1010.0, 60.0, 8)
+    with pytest.raises(StateFileError, match="slot 9 out of range"):
+        load_state(path, 1010.0, 60.0, 8)
 
 
 def test_default_state_file_is_under_ros_home_per_namespace(monkeypatch, tmp_path):
     monkeypatch.setenv("ROS_HOME", str(tmp_path))
-    assert S.default_state_file("slot_manager", "/ductopus1") == \
+    assert default_state_file("slot_manager", "/ductopus1") == \
         tmp_path / "ductopus" / "ductopus1_slot_manager_slots.json"
 
 
@@ -501,16 +505,16 @@ def test_default_state_file_is_under_ros_home_per_namespace(monkeypatch, tmp_pat
 
 def test_config_file_equals_the_dataclass_defaults():
     flat = P.read_parameter_file(CONFIG / "slot_manager.yaml")
-    assert P.from_flat(S.SlotManagerParams, flat) == S.SlotManagerParams()
-    assert set(flat) == set(P.to_flat(S.SlotManagerParams()))
+    assert P.from_flat(SlotManagerParams, flat) == SlotManagerParams()
+    assert set(flat) == set(P.to_flat(SlotManagerParams()))
 
 
 def test_enums_equal_the_message_constants():
     from ductopus_interfaces.msg import SlotState
 
-    for e in S.MagnetPhase:
+    for e in MagnetPhase:
         assert getattr(SlotState, f"MAGNET_{e.name}") == e.value
-    for e in S.LoadStatus:
+    for e in LoadStatus:
         assert getattr(SlotState, f"LOAD_{e.name}") == e.value
 
 
@@ -519,7 +523,7 @@ def test_enums_equal_the_message_constants():
 class EsoTap:
     """Passes the controller through unchanged and feeds each step's ESO output to the manager."""
 
-    def __init__(self, controller, manager: S.SlotManager, sim) -> None:
+    def __init__(self, controller, manager: SlotManager, sim) -> None:
         self._ctl = controller
         self._m = manager
         self._sim = sim
@@ -527,7 +531,7 @@ class EsoTap:
     def step(self, *args, **kwargs):
         out = self._ctl.step(*args, **kwargs)
         e = out.eso
-        self._m.on_eso(S.EsoSample(self._sim.time(), e.mode == 1, tuple(e.disturbance_torque),
+        self._m.on_eso(EsoSample(self._sim.time(), e.mode == 1, tuple(e.disturbance_torque),
                                    tuple(e.z2), e.estimated_mass), self._sim.time())
         return out
 
@@ -560,10 +564,10 @@ def test_core_closed_loop_estimates_the_paper_loads_and_detects_a_real_drop():
         load += mass
         fly(3.0)  # seen, attributed and estimated within 3 s of simulated time
         s = m.slot(k)
-        assert s.load == S.LoadStatus.ATTACHED, (k, m.last_event)
+        assert s.load == LoadStatus.ATTACHED, (k, m.last_event)
         assert s.estimated_mass_kg == pytest.approx(mass, rel=0.15), (k, m.last_event)
         loaded.append(k)
-        assert sorted(x.number for x in m.slots if x.load == S.LoadStatus.ATTACHED) == sorted(loaded)
+        assert sorted(x.number for x in m.slots if x.load == LoadStatus.ATTACHED) == sorted(loaded)
         print(f"{mass * 1e3:.0f} g on slot {k}: estimated {s.estimated_mass_kg * 1e3:.1f} g "
               f"within 3 s of simulated time")
     assert sorted(x.number for x in m.slots if x.on) == sorted(loaded)
@@ -575,5 +579,5 @@ def test_core_closed_loop_estimates_the_paper_loads_and_detects_a_real_drop():
     sim.set_magnets(duties)
     load -= 0.045
     fly(3.0)
-    assert m.slot(k45).load == S.LoadStatus.DROPPED and m.slot(k45).on
+    assert m.slot(k45).load == LoadStatus.DROPPED and m.slot(k45).on
     assert f"UNEXPECTED DROP on slot {k45}" in m.last_event

@@ -42,7 +42,9 @@ from ductopus_ros.core.control.attitude_controller import (
 )
 from ductopus_ros.core.offline import metrics as M
 from ductopus_ros.core.offline import scenario as S
-from ductopus_ros.core.payload.slot_manager import EsoSample, SlotManager, SlotManagerParams
+from ductopus_ros.core.payload.slot_manager import SlotManager
+from ductopus_ros.core.payload.slot_params import SlotManagerParams
+from ductopus_ros.core.payload.torque_steps import EsoSample
 from ductopus_ros.core.sim.sim import SimConfig, Simulator
 from ductopus_ros.core.util import frames as F
 from ductopus_ros.core.util.params import from_flat, load_vehicle, read_parameter_file

@@ -24,7 +24,10 @@ import numpy as np
 
 from ductopus_ros.core.allocation.actuator_allocator import Allocator
 from ductopus_ros.core.control.attitude_controller import AttitudeController, Setpoint
-from ductopus_ros.core.payload import slot_manager as S
+from ductopus_ros.core.payload.slot_manager import SlotManager
+from ductopus_ros.core.payload.slot_params import SlotManagerParams
+from ductopus_ros.core.payload.slot_state import LoadStatus
+from ductopus_ros.core.payload.torque_steps import EsoSample
 from ductopus_ros.core.sim.dynamics import GustParams
 from ductopus_ros.core.sim.sim import CoreClosedLoop, InitialParams, SimConfig, Simulator
 from ductopus_ros.core.util.params import VehicleParams
@@ -33,7 +36,7 @@ from ductopus_ros.core.util.params import VehicleParams
 class EsoTap:
     """The controller, unchanged, with each step's ESO output fed to the slot manager."""
 
-    def __init__(self, controller, manager: S.SlotManager, sim: Simulator) -> None:
+    def __init__(self, controller, manager: SlotManager, sim: Simulator) -> None:
         self._ctl, self._m, self._sim = controller, manager, sim
         self.watch = None            # predicate on the manager; hit_s = first time it held
         self.hit_s = math.nan
@@ -42,7 +45,7 @@ class EsoTap:
         out = self._ctl.step(*args, **kwargs)
         e = out.eso
         t = self._sim.time()
-        self._m.on_eso(S.EsoSample(t, e.mode == 1, tuple(e.disturbance_torque), tuple(e.z2),
+        self._m.on_eso(EsoSample(t, e.mode == 1, tuple(e.disturbance_torque), tuple(e.z2),
                                    e.estimated_mass), t)
         if self.watch is not None and math.isnan(self.hit_s) and self.watch():
             self.hit_s = t
@@ -57,7 +60,7 @@ def run_case(v: VehicleParams, slots: tuple[int, ...], mass: float, gust_torque:
     cfg = SimConfig(initial=InitialParams(altitude_m=1.0, hovering=True),
                     gust=GustParams(torque_std_n_m=gust_torque), seed=seed)
     sim = Simulator(v, cfg)
-    m = S.SlotManager(v, S.SlotManagerParams())
+    m = SlotManager(v, SlotManagerParams())
     m.adopt(0.0, board=[0.0] * 8)
     tap = EsoTap(AttitudeController(v), m, sim)
     loop = CoreClosedLoop(sim, tap, Allocator(v))
@@ -72,7 +75,7 @@ def run_case(v: VehicleParams, slots: tuple[int, ...], mass: float, gust_torque:
     reply = m.request(slots[0], 1, 0.0, paired, force=True, now_s=sim.time())
     assert reply.success, reply.message
     sim.set_magnets(m.duties(sim.time()))
-    tap.hit_s, tap.watch = math.nan, lambda: m.slot(slots[0]).load == S.LoadStatus.ATTACHED
+    tap.hit_s, tap.watch = math.nan, lambda: m.slot(slots[0]).load == LoadStatus.ATTACHED
     t0 = sim.time()
     res = sim.attach_load(list(slots), mass)
     if not res.success:
@@ -80,7 +83,7 @@ def run_case(v: VehicleParams, slots: tuple[int, ...], mass: float, gust_torque:
     load += mass
     fly(4.0)
     s = m.slot(slots[0])
-    attached = sorted(x.number for x in m.slots if x.load == S.LoadStatus.ATTACHED)
+    attached = sorted(x.number for x in m.slots if x.load == LoadStatus.ATTACHED)
     out = dict(slots=slots, mass=mass, attached=attached, est=s.estimated_mass_kg,
                delay=tap.hit_s - t0, event=m.last_event)
     out["ok"] = attached == sorted(slots) and math.isfinite(s.estimated_mass_kg)
@@ -90,10 +93,10 @@ def run_case(v: VehicleParams, slots: tuple[int, ...], mass: float, gust_torque:
         duties[k - 1] = 0.0
     sim.set_magnets(duties)
     load -= mass
-    tap.hit_s, tap.watch = math.nan, lambda: m.slot(slots[0]).load == S.LoadStatus.DROPPED
+    tap.hit_s, tap.watch = math.nan, lambda: m.slot(slots[0]).load == LoadStatus.DROPPED
     t1 = sim.time()
     fly(3.0)
-    out["drop_seen"] = m.slot(slots[0]).load == S.LoadStatus.DROPPED
+    out["drop_seen"] = m.slot(slots[0]).load == LoadStatus.DROPPED
     out["drop_delay"] = tap.hit_s - t1
     return out
 

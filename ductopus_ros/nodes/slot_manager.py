@@ -26,7 +26,11 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from .. import names, node_util
-from ..core.payload import slot_manager as S
+from ..core.payload.slot_manager import SlotManager
+from ..core.payload.slot_params import SlotManagerParams
+from ..core.payload.slot_state import ON_THRESHOLD, Level, SlotRecord
+from ..core.payload.state_file import StateFileError, default_state_file, load_state, save_state
+from ..core.payload.torque_steps import EsoSample
 from ..core.util.stamps import stamp_to_s
 
 
@@ -34,9 +38,9 @@ class SlotManagerNode(Node):
     def __init__(self) -> None:
         super().__init__("slot_manager")
         self.vehicle = node_util.declare_vehicle(self)
-        self.params = node_util.declare_dataclass(self, S.SlotManagerParams)
-        self.core = S.SlotManager(self.vehicle, self.params)
-        node_util.on_dataclass_change(self, S.SlotManagerParams, "", self._apply_params)
+        self.params = node_util.declare_dataclass(self, SlotManagerParams)
+        self.core = SlotManager(self.vehicle, self.params)
+        node_util.on_dataclass_change(self, SlotManagerParams, "", self._apply_params)
         self.state_file = self._state_file_path(self.params.state_file)
         self._saved = self._read_state_file()
         self._start = time.monotonic()
@@ -80,12 +84,10 @@ class SlotManagerNode(Node):
             f"{self.state_file or 'disabled'}; adopting the previous state")
 
     # --- parameters ---------------------------------------------------------------------------
-    def _apply_params(self, params: S.SlotManagerParams) -> None:
+    def _apply_params(self, params: SlotManagerParams) -> None:
         old = self.params
         self.params = params
-        self.core.p = params
-        self.core.detector.p = params
-        self.core.detector.threshold_n_m = params.detect_mass_kg * self.core.g * self.core.lever_m
+        self.core.set_params(params)  # republishes: capacities may have changed
         if params.update_rate_hz != old.update_rate_hz:
             self._tick_timer.cancel()
             self._tick_timer = self.create_timer(1.0 / params.update_rate_hz, self._tick,
@@ -96,22 +98,21 @@ class SlotManagerNode(Node):
                                                   clock=self._steady)
         if params.state_file != old.state_file:
             self.state_file = self._state_file_path(params.state_file)
-        self.core.revision += 1  # capacities may have changed: republish
 
     def _state_file_path(self, text: str) -> Path | None:
         if text.strip().lower() == "none":
             return None
         if text.strip():
             return Path(text).expanduser()
-        return S.default_state_file(self.get_name(), self.get_namespace())
+        return default_state_file(self.get_name(), self.get_namespace())
 
-    def _read_state_file(self) -> list[S.SlotRecord] | None:
+    def _read_state_file(self) -> list[SlotRecord] | None:
         if self.state_file is None:
             return None
         try:
-            return S.load_state(self.state_file, time.time(), self.params.state_file_max_age_s,
+            return load_state(self.state_file, time.time(), self.params.state_file_max_age_s,
                                 self.core.count)
-        except S.StateFileError as exc:
+        except StateFileError as exc:
             self.get_logger().warning(f"state file not used: {exc}")
             return None
 
@@ -145,7 +146,7 @@ class SlotManagerNode(Node):
         if not self.core.adopted:
             self._prev_magnets = msg
 
-    def _previous_records(self) -> list[S.SlotRecord] | None:
+    def _previous_records(self) -> list[SlotRecord] | None:
         # the latched magnet command is re-published only on change, so its age says nothing:
         # a previous instance counts only with its fresh slots/state
         if self._prev_state is None:
@@ -156,16 +157,16 @@ class SlotManagerNode(Node):
         for k in range(1, self.core.count + 1):
             s = by_slot.get(k)
             if duty is not None:
-                on = float(duty[k - 1]) > S.ON_THRESHOLD
+                on = float(duty[k - 1]) > ON_THRESHOLD
             elif s is not None:
                 on = s.magnet != SlotState.MAGNET_OFF
             else:
                 continue
             if s is not None:
-                records.append(S.SlotRecord(k, on, int(s.load), float(s.declared_mass),
+                records.append(SlotRecord(k, on, int(s.load), float(s.declared_mass),
                                             float(s.estimated_mass), int(s.paired_slot)))
             else:
-                records.append(S.SlotRecord(k, on))
+                records.append(SlotRecord(k, on))
         return records
 
     def _try_adopt(self) -> None:
@@ -199,7 +200,7 @@ class SlotManagerNode(Node):
             # at steady state, which is what attitude_controller publishes as disturbance_torque.
             tau = [(float(z) / float(b)) if b else math.nan for z, b in zip(msg.z3, msg.b0, strict=True)]
         stamp = stamp_to_s(msg.header.stamp)
-        sample = S.EsoSample(
+        sample = EsoSample(
             t_s=stamp if stamp > 0.0 else self._now(),
             armed=msg.mode == EsoState.MODE_ARMED,
             disturbance_torque_n_m=(tau[0], tau[1], tau[2]),
@@ -281,7 +282,7 @@ class SlotManagerNode(Node):
         if self.state_file is None:
             return
         try:
-            S.save_state(self.state_file, self.core.records(), time.time())
+            save_state(self.state_file, self.core.records(), time.time())
         except OSError as exc:
             self._file_errors += 1
             self.get_logger().error(f"cannot write the state file {self.state_file}: {exc}",
@@ -290,9 +291,9 @@ class SlotManagerNode(Node):
     def _log_events(self) -> None:
         log = self.get_logger()
         for e in self.core.drain_events():
-            if e.level >= S.Level.ERROR:
+            if e.level >= Level.ERROR:
                 log.error(e.text)
-            elif e.level == S.Level.WARN:
+            elif e.level == Level.WARN:
                 log.warning(e.text)
             else:
                 log.info(e.text)
@@ -301,7 +302,6 @@ class SlotManagerNode(Node):
         self._log_events()
         level, text = self.core.health()
         v = self.core.view(self._now())
-        det = self.core.detector
         values = {
             "adopted": self.core.adopted,
             "magnets_on": ",".join(str(s.slot) for s in v.slots if s.magnet) or "none",
@@ -309,9 +309,9 @@ class SlotManagerNode(Node):
             "vane_authority_used": f"{v.vane_authority_used:.3f}",
             "estimated_disturbance_mass_kg": f"{v.estimated_disturbance_mass_kg:.4f}",
             "altitude_eso_payload_kg": f"{self.core.altitude_payload_kg:.4f}",
-            "estimator_active": det.active,
+            "estimator_active": self.core.estimator_active,
             "eso_messages": self._eso_msgs,
-            "eso_samples_rejected": det.rejected,
+            "eso_samples_rejected": self.core.eso_samples_rejected,
             "board_link_up": self.core.board_link_up,
             "state_file": self.state_file or "disabled",
             "state_file_errors": self._file_errors,
