@@ -495,6 +495,35 @@ def test_state_file_round_trip_is_atomic_and_bad_files_are_refused(tmp_path):
         load_state(path, 1010.0, 60.0, 8)
 
 
+@pytest.mark.parametrize("content, reason", [
+    (b"\xff\xfe not utf-8", "not UTF-8"),
+    (b'{"version": 1, "written_unix_s": "yesterday", "slots": []}', "no finite written_unix_s"),
+    (b'{"version": 1, "written_unix_s": null, "slots": []}', "no finite written_unix_s"),
+    (b'{"version": 1, "slots": []}', "no finite written_unix_s"),
+    (b'{"version": 1, "written_unix_s": true, "slots": []}', "no finite written_unix_s"),
+    (b'{"version": 1, "written_unix_s": 1000.0, "slots": 5}', "malformed slot entry"),
+    (b'{"version": 1, "written_unix_s": 1000.0, "slots": [7]}', "malformed slot entry"),
+    (b'{"version": 1, "written_unix_s": 1000.0, "slots": [{"slot": "x", "on": 1}]}',
+     "malformed slot entry"),
+    (b'{"version": 1, "written_unix_s": 5000.0, "slots": []}', "in the future"),
+    (b'[1, 2]', "expected a version 1"),
+])
+def test_a_bad_state_file_is_refused_with_its_reason_never_raised_otherwise(tmp_path, content,
+                                                                             reason):
+    """Whatever is in the file, load_state refuses it with StateFileError (which the node logs and
+    counts) - a corrupt file must not stop the slot manager from starting."""
+    path = tmp_path / "slots.json"
+    path.write_bytes(content)
+    with pytest.raises(StateFileError, match=reason):
+        load_state(path, 1010.0, 60.0, 8)
+
+
+def test_a_state_file_a_few_seconds_ahead_is_still_read(tmp_path):
+    path = tmp_path / "slots.json"
+    save_state(path, [SlotRecord(1, True, 1, 0.025, 0.025, 0)], 1012.0)   # 2 s ahead
+    assert load_state(path, 1010.0, 60.0, 8)[0].on is True
+
+
 def test_default_state_file_is_under_ros_home_per_namespace(monkeypatch, tmp_path):
     monkeypatch.setenv("ROS_HOME", str(tmp_path))
     assert default_state_file("slot_manager", "/ductopus1") == \

@@ -18,6 +18,9 @@ from typing import Any, Mapping, Sequence
 from .slot_state import SlotRecord
 
 STATE_FILE_VERSION = 1
+#: a file stamped further ahead of the wall clock than this (a clock jump, a file from another
+#: machine) has no trustworthy age: it is refused like an old one
+FUTURE_TOLERANCE_S = 5.0
 
 
 def default_state_file(node_name: str, namespace: str = "/") -> Path:
@@ -59,13 +62,16 @@ class StateFileError(ValueError):
 
 
 def load_state(path: Path, wall_time_s: float, max_age_s: float, count: int) -> list[SlotRecord] | None:
-    """Read a state file; None if absent. Raises StateFileError if unreadable, malformed or old."""
+    """Read a state file; None if absent. Raises StateFileError (never anything else) if it is
+    unreadable, not UTF-8, malformed, old, or stamped in the future."""
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")
     except FileNotFoundError:
         return None
     except OSError as exc:
         raise StateFileError(f"cannot read {path}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise StateFileError(f"{path} is not UTF-8 text (byte {exc.start}); ignored") from exc
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -73,9 +79,16 @@ def load_state(path: Path, wall_time_s: float, max_age_s: float, count: int) -> 
             f"{path} is not valid JSON ({exc.msg} at char {exc.pos}); ignored") from exc
     if not isinstance(doc, Mapping) or doc.get("version") != STATE_FILE_VERSION:
         raise StateFileError(f"{path}: expected a version {STATE_FILE_VERSION} slot state; ignored")
-    age = wall_time_s - float(doc.get("written_unix_s", -math.inf))
+    written = doc.get("written_unix_s")
+    if isinstance(written, bool) or not isinstance(written, (int, float)) \
+            or not math.isfinite(written):
+        raise StateFileError(f"{path}: no finite written_unix_s ({written!r}); ignored")
+    age = wall_time_s - float(written)
     if not age <= max_age_s:
         raise StateFileError(f"{path} is {age:.0f} s old (limit {max_age_s:.0f} s); ignored")
+    if age < -FUTURE_TOLERANCE_S:
+        raise StateFileError(f"{path} is stamped {-age:.0f} s in the future (clock jump?); "
+                             "its age is unknown; ignored")
     def num(v: Any) -> float:
         return math.nan if v is None else float(v)
 
