@@ -1,9 +1,10 @@
 """LADRC and PID axis controllers (core/control/ladrc.py, core/control/pid.py) on the roll-axis
-reference loop.
+load step.
 
-The loop (controller.simulate_roll_load_step) is the rigid roll axis with the paper's inertia
-(0.02 kg m^2), the allocator, a 20 ms servo lag with the 860 unit/s slew limit, 120 Hz mocap with
-5 ms latency and 1e-4 rad noise, and a 30 Hz filtered rate, stepping the full AttitudeController.
+The scenario (core/sim/load_step.py roll_load_step) flies the one closed loop on the rigid roll
+axis with the paper's inertia (0.02 kg m^2, core/sim/roll_axis.py): the allocator, a 20 ms servo
+lag with the 860 unit/s slew limit, emulated 120 Hz mocap with 5 ms latency and 1e-4 rad noise
+through the real mocap pipeline (30 Hz filtered rate), stepping the full AttitudeController.
 """
 from __future__ import annotations
 
@@ -11,9 +12,10 @@ import math
 
 import pytest
 
-from ductopus_ros.core.control.attitude_controller import ControllerConfig, simulate_roll_load_step
+from ductopus_ros.core.control.attitude_controller import ControllerConfig
 from ductopus_ros.core.control.ladrc import ActuatorLag, LadrcAxis
 from ductopus_ros.core.control.pid import PidAxis, pid_gains_for_bandwidth
+from ductopus_ros.core.sim.load_step import roll_load_step
 from ductopus_ros.core.util.params import VehicleParams
 
 V = VehicleParams()
@@ -22,8 +24,8 @@ BIAS_45G = -0.045 * 9.81 * 0.175    # a 45 g load already on the opposite slot (
 
 
 def _run(kind: str, **kw):
-    return simulate_roll_load_step(V, ControllerConfig(controller_type=kind), step_time_s=1.5,
-                                   duration_s=3.5, **kw)
+    return roll_load_step(V, ControllerConfig(controller_type=kind), step_time_s=1.5,
+                          duration_s=3.5, **kw)
 
 
 def test_ladrc_rejects_a_65g_attach_opposite_a_45g_load_on_the_roll_axis() -> None:
@@ -192,12 +194,12 @@ def test_delay_compensation_keeps_the_loop_damped_at_30ms_latency() -> None:
     # step takes ~1.9 s to settle (measured recovery 1.93 s, IAE 27.5 mrad s); compensated it is
     # back within 0.5 deg in ~0.36 s (IAE 5.9 mrad s) - close to its 5 ms latency figures.
     from ductopus_ros.core.control.attitude_controller import LadrcConfig
-    off = simulate_roll_load_step(V, ControllerConfig(ladrc=LadrcConfig(delay_compensation_max_s=0.0)),
-                                  step_time_s=1.5, duration_s=3.5, mocap_latency_s=0.03,
-                                  load_torque_n_m=0.05)
-    on = simulate_roll_load_step(V, ControllerConfig(ladrc=LadrcConfig(delay_compensation_max_s=0.05)),
-                                 step_time_s=1.5, duration_s=3.5, mocap_latency_s=0.03,
-                                 load_torque_n_m=0.05)
+    off = roll_load_step(V, ControllerConfig(ladrc=LadrcConfig(delay_compensation_max_s=0.0)),
+                         step_time_s=1.5, duration_s=3.5, mocap_latency_s=0.03,
+                         load_torque_n_m=0.05)
+    on = roll_load_step(V, ControllerConfig(ladrc=LadrcConfig(delay_compensation_max_s=0.05)),
+                        step_time_s=1.5, duration_s=3.5, mocap_latency_s=0.03,
+                        load_torque_n_m=0.05)
     assert off.recovery_time_s > 1.0 and off.iae_rad_s > 0.015
     assert on.recovery_time_s < 0.5 and on.iae_rad_s < 0.009
     assert on.peak_deviation_deg < 0.8 * off.peak_deviation_deg

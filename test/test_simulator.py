@@ -11,12 +11,12 @@ import pytest
 from ductopus_ros.core.allocation import actuator_model as AM
 from ductopus_ros.core.allocation.actuator_allocator import Allocator
 from ductopus_ros.core.control.attitude_controller import AttitudeController, Setpoint
+from ductopus_ros.core.sim.closed_loop import ClosedLoop
 from ductopus_ros.core.sim.dynamics import GustParams
 from ductopus_ros.core.sim.mocap_emulator import MocapEmulator, MocapParams
 from ductopus_ros.core.sim.sim import (
     ActuatorDemand,
     ActuatorParams,
-    CoreClosedLoop,
     InitialParams,
     SimConfig,
     Simulator,
@@ -173,9 +173,9 @@ def test_same_seed_same_trajectory_with_gusts():
     assert np.allclose(a.true_state().position_ned, [0, 0, -1]) and a.time() == 0.0
 
 
-def _closed_loop(cfg: SimConfig = HOVER) -> tuple[Simulator, CoreClosedLoop]:
+def _closed_loop(cfg: SimConfig = HOVER) -> tuple[Simulator, ClosedLoop]:
     sim = Simulator(V, cfg)
-    return sim, CoreClosedLoop(sim, AttitudeController(V), Allocator(V))
+    return sim, ClosedLoop(sim, AttitudeController(V), Allocator(V))
 
 
 def test_closed_loop_with_core_controller_hovers_10s_within_half_a_degree():

@@ -514,36 +514,18 @@ def test_enums_equal_the_message_constants():
         assert getattr(SlotState, f"LOAD_{e.name}") == e.value
 
 
-# ---- with the ROS-free closed loop (core simulator + controller + allocator) --------------------
-
-class EsoTap:
-    """Passes the controller through unchanged and feeds each step's ESO output to the manager."""
-
-    def __init__(self, controller, manager: S.SlotManager, sim) -> None:
-        self._ctl = controller
-        self._m = manager
-        self._sim = sim
-
-    def step(self, *args, **kwargs):
-        out = self._ctl.step(*args, **kwargs)
-        e = out.eso
-        self._m.on_eso(S.EsoSample(self._sim.time(), e.mode == 1, tuple(e.disturbance_torque),
-                                   tuple(e.z2), e.estimated_mass), self._sim.time())
-        return out
-
-    def __getattr__(self, name):
-        return getattr(self._ctl, name)
-
+# ---- with the ROS-free closed loop (core simulator, mocap pipeline, controller, allocator) ----
 
 def test_core_closed_loop_estimates_the_paper_loads_and_detects_a_real_drop():
     from ductopus_ros.core.allocation.actuator_allocator import Allocator
     from ductopus_ros.core.control.attitude_controller import AttitudeController, Setpoint
-    from ductopus_ros.core.sim.sim import CoreClosedLoop, InitialParams, SimConfig, Simulator
+    from ductopus_ros.core.sim.closed_loop import ClosedLoop
+    from ductopus_ros.core.sim.sim import InitialParams, SimConfig, Simulator
 
     v = P.VehicleParams()
     sim = Simulator(v, SimConfig(initial=InitialParams(altitude_m=1.0, hovering=True)))
     m = make()
-    loop = CoreClosedLoop(sim, EsoTap(AttitudeController(v), m, sim), Allocator(v))
+    loop = ClosedLoop(sim, AttitudeController(v), Allocator(v), slot_manager=m)
     load = 0.0
 
     def fly(seconds: float) -> None:
@@ -555,7 +537,7 @@ def test_core_closed_loop_estimates_the_paper_loads_and_detects_a_real_drop():
     for mass in (0.025, 0.035, 0.045):
         k = m.suggest_slot(mass)
         assert m.request(k, MAGNETISE, mass, now_s=sim.time()).success
-        sim.set_magnets(m.duties(sim.time()))
+        loop.drive_magnets()
         assert sim.attach_load([k], mass).success
         load += mass
         fly(3.0)  # seen, attributed and estimated within 3 s of simulated time
@@ -570,9 +552,7 @@ def test_core_closed_loop_estimates_the_paper_loads_and_detects_a_real_drop():
     # The magnet of the 45 g load browns out on the board (the manager still commands it on):
     # the sim drops the load, the manager sees its torque vanish.
     k45 = next(x.number for x in m.slots if x.declared_mass_kg == 0.045)
-    duties = list(m.duties(sim.time()))
-    duties[k45 - 1] = 0.0
-    sim.set_magnets(duties)
+    loop.force_magnet(k45, 0.0)
     load -= 0.045
     fly(3.0)
     assert m.slot(k45).load == S.LoadStatus.DROPPED and m.slot(k45).on

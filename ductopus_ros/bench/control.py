@@ -3,11 +3,11 @@
 Prints, per case and controller: peak attitude deviation (deg), recovery time to 0.5 deg (s),
 IAE (mrad s) and the per-tick compute time of AttitudeController.step (median, p99 in us of
 thread CPU time, so a preempted tick on a shared machine does not count as compute), plus
-the PID/LADRC ratios. The axis model
-(ductopus_ros.core.control.attitude_controller.simulate_roll_load_step) is the rigid roll axis
-(0.02 kg m^2) with the real allocator, a 20 ms servo lag with the 860 unit/s slew
-limit, 120 Hz mocap with 5 ms latency and 1e-4 rad noise, a 30 Hz filtered rate, and the
-controller stepping on every sample and on a 200 Hz tick in between.
+the PID/LADRC ratios. The scenario (ductopus_ros.core.sim.load_step.roll_load_step) flies the
+one closed loop (core/sim/closed_loop.py) on the rigid roll axis (core/sim/roll_axis.py,
+0.02 kg m^2, a 20 ms servo lag with the 860 unit/s slew limit) with the real allocator, emulated
+120 Hz mocap with 5 ms latency and 1e-4 rad noise through the real mocap pipeline (30 Hz rate
+filter), and the controller stepping on every sample and on a 200 Hz tick in between.
 
 Cases:
   spread   65 g (0.112 N m) handed on opposite a 45 g load (the paper's spread placement)
@@ -18,7 +18,7 @@ Cases:
 
 Options: --graph [RATE_HZ ...] runs attitude_controller + actuator_allocator as processes and
 measures state -> actuators/command latency and command gaps; --full also flies the
-25/35/45/65 g attach sequence in the 6-DOF core simulator (core/sim/sim.py CoreClosedLoop);
+25/35/45/65 g attach sequence in the 6-DOF core simulator (core/sim/closed_loop.py);
 --sweep runs the tuning sweep the defaults came from;
 --servo-rate changes the servo slew (unit/s) to show how much of the result is the actuator.
 """
@@ -39,9 +39,9 @@ from ductopus_ros.core.control.attitude_controller import (
     LadrcConfig,
     PidConfig,
     Setpoint,
-    simulate_roll_load_step,
 )
 from ductopus_ros.core.control.pid import pid_gains_for_bandwidth
+from ductopus_ros.core.sim.load_step import roll_load_step
 from ductopus_ros.core.util.params import VehicleParams
 
 G = 9.81
@@ -56,8 +56,8 @@ CASES = {
 
 
 def run_case(vehicle: VehicleParams, config: ControllerConfig, case: str, time_ticks: bool):
-    return simulate_roll_load_step(vehicle, config, step_time_s=1.5, duration_s=3.5,
-                                   time_ticks=time_ticks, **CASES[case])
+    return roll_load_step(vehicle, config, step_time_s=1.5, duration_s=3.5,
+                          time_ticks=time_ticks, **CASES[case])
 
 
 def fmt_rec(x: float) -> str:
@@ -105,7 +105,8 @@ def allocator_cost(vehicle: VehicleParams) -> None:
 
 def full_sim(vehicle: VehicleParams, noise_rad: float | None) -> None:
     try:
-        from ductopus_ros.core.sim.sim import CoreClosedLoop, InitialParams, SimConfig, Simulator
+        from ductopus_ros.core.sim.closed_loop import ClosedLoop
+        from ductopus_ros.core.sim.sim import InitialParams, SimConfig, Simulator
     except ImportError as exc:
         print(f"--full: core simulator not available ({exc})")
         return
@@ -121,7 +122,7 @@ def full_sim(vehicle: VehicleParams, noise_rad: float | None) -> None:
         sim = Simulator(vehicle, SimConfig(initial=InitialParams(altitude_m=1.0, hovering=True),
                                            mocap=mocap))
         ctl = AttitudeController(vehicle, ControllerConfig(controller_type=kind))
-        loop = CoreClosedLoop(sim, ctl, Allocator(vehicle))
+        loop = ClosedLoop(sim, ctl, Allocator(vehicle))
         sp = Setpoint(thrust_mode=THRUST_ALTITUDE, altitude_m=1.0, thrust_n=vehicle.hover_thrust_n)
         loop.run(2.0, sp)
         sim.set_magnets([1.0] * 8)

@@ -25,6 +25,7 @@ import json
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -32,22 +33,17 @@ import numpy as np
 from ductopus_ros.bench import ROOT
 from ductopus_ros.core.allocation.actuator_allocator import Allocator
 from ductopus_ros.core.control.attitude_controller import (
-    MODE_ARMED,
-    MODE_FAILSAFE,
     THRUST_ALTITUDE,
     AttitudeController,
     ControllerConfig,
     Setpoint,
-    StateSample,
 )
 from ductopus_ros.core.offline import metrics as M
 from ductopus_ros.core.offline import scenario as S
-from ductopus_ros.core.payload.slot_manager import EsoSample, SlotManager, SlotManagerParams
+from ductopus_ros.core.payload.slot_manager import SlotManager, SlotManagerParams
+from ductopus_ros.core.sim.closed_loop import ClosedLoop, ClosedLoopLog, LoopConfig
 from ductopus_ros.core.sim.sim import SimConfig, Simulator
-from ductopus_ros.core.util import frames as F
 from ductopus_ros.core.util.params import from_flat, load_vehicle, read_parameter_file
-
-RATE_FILTER_HZ = 30.0   # first-order low-pass on quaternion-difference body rates (as mocap_ingest)
 
 
 def controller_config(controller_type: str, overrides: dict | None = None) -> ControllerConfig:
@@ -71,33 +67,23 @@ def sim_config() -> SimConfig:
 
 
 def fly(sc: S.Scenario, controller_type: str, control_rate_hz: float = 200.0,
-        seed: int = 1, trace: list | None = None,
-        overrides: dict | None = None,
+        seed: int = 1, overrides: dict | None = None,
         mocap_latency_s: float | None = None) -> tuple[M.Results, dict]:
-    """Fly ``sc`` in the core simulator; returns the metrics and run info. ``mocap_latency_s``
+    """Fly ``sc`` in the core closed loop; returns the metrics and run info. ``mocap_latency_s``
     replaces the sim's mocap latency (config/sim.yaml: 5 ms)."""
     vehicle = load_vehicle(ROOT / "config" / "ductopus.yaml")
-    from dataclasses import replace
     base = sim_config()
     mocap = replace(base.mocap, seed=seed)
     if mocap_latency_s is not None:
         mocap = replace(mocap, latency_s=mocap_latency_s)
     sim = Simulator(vehicle, replace(base, seed=seed, mocap=mocap))
     ctl = AttitudeController(vehicle, controller_config(controller_type, overrides))
-    alloc = Allocator(vehicle)
     mgr = SlotManager(vehicle, SlotManagerParams(state_file="none"))
     mgr.adopt(0.0, board=[0.0] * 8)
-    dt = sim.dt_s
-    tick = 1.0 / control_rate_hz
-    alpha = 1.0 - math.exp(-2 * math.pi * RATE_FILTER_HZ / 120.0)
-
-    log_t, log_ref, log_meas, log_vane = [], [], [], []
+    loop = ClosedLoop(sim, ctl, Allocator(vehicle), slot_manager=mgr,
+                      config=LoopConfig(control_rate_hz=control_rate_hz, auto_arm=False))
+    logs: list[ClosedLoopLog] = []
     thrust_on = False
-    achieved = None
-    next_tick = 0.0
-    last_q = None
-    last_tc = None
-    rate = np.zeros(3)
     st = {"alt": 0.0}
     res = M.Results(sc.name)
     attaches = []
@@ -106,54 +92,14 @@ def fly(sc: S.Scenario, controller_type: str, control_rate_hz: float = 200.0,
     refused_expected = False
 
     def advance(duration: float, ref_of) -> None:
-        nonlocal next_tick, achieved, last_q, last_tc, rate
-        t_start = sim.time()
-        n = int(round(duration / dt))
-        for _ in range(n):
-            sim.advance(1)
-            now = sim.time()
-            r = ref_of(now - t_start)
-            meas = None
-            for fr in sim.pop_mocap(now):
-                q = np.array(fr.q_ned_frd)
-                if last_q is not None and fr.capture_time_s > last_tc:
-                    w = F.body_rate_from_quats(last_q, q, fr.capture_time_s - last_tc)
-                    rate = rate + alpha * (w - rate)
-                last_q, last_tc = q, fr.capture_time_s
-                roll, pitch, yaw = F.euler_zyx_from_quat(q)
-                meas = StateSample(fr.capture_time_s, roll, pitch, yaw, tuple(rate),
-                                   tuple(fr.position_ned), (0.0, 0.0, 0.0), fr.tracking_valid,
-                                   age_s=now - fr.capture_time_s)
-            if meas is None and now + 1e-12 < next_tick:
-                continue
-            if now + 1e-12 >= next_tick:
-                next_tick += tick
-            sp = Setpoint(roll=r.roll, pitch=r.pitch, yaw=r.yaw,
-                          thrust_n=(vehicle.body.mass_kg + sim.payloads.total_load_kg) * 9.81
-                          if thrust_on else 0.0,
-                          thrust_mode=THRUST_ALTITUDE if thrust_on else 0,
-                          altitude_m=r.altitude_m, climb_rate_m_s=r.climb_rate_m_s)
-            out = ctl.step(now, meas, sp, achieved)
-            a = alloc.allocate(out.thrust_n, out.torque_frd, out.mode in (MODE_ARMED, MODE_FAILSAFE))
-            achieved = (a.thrust_n, a.torque_frd)
-
-            class D:  # the board's actuator demand
-                rotor_speed_rad_s = a.rotor_speed_rad_s
-                vane_angle = a.vane_angle
-                armed = a.armed
-            sim.set_demand(D)
-            sim.set_magnets(mgr.duties(now))
-            e = out.eso
-            mgr.on_eso(EsoSample(now, out.mode == MODE_ARMED, tuple(e.disturbance_torque), tuple(e.z2),
-                                 e.estimated_mass), now)
-            mgr.tick(now)
-            ts = sim.true_state()
-            log_t.append(now)
-            log_ref.append(r.as_tuple())
-            log_meas.append((ts.roll, ts.pitch, ts.yaw))
-            log_vane.append((a.torque_frd[0], a.torque_frd[1]))
-            if trace is not None:
-                trace.append((now, r, ts, out, a))
+        def setpoint(t: float) -> Setpoint:
+            r = ref_of(t)
+            return Setpoint(roll=r.roll, pitch=r.pitch, yaw=r.yaw,
+                            thrust_n=(vehicle.body.mass_kg + sim.payloads.total_load_kg) * 9.81
+                            if thrust_on else 0.0,
+                            thrust_mode=THRUST_ALTITUDE if thrust_on else 0,
+                            altitude_m=r.altitude_m, climb_rate_m_s=r.climb_rate_m_s)
+        logs.append(loop.run(duration, setpoint))
 
     steps = list(sc.steps)
     i = 0
@@ -176,7 +122,7 @@ def fly(sc: S.Scenario, controller_type: str, control_rate_hz: float = 200.0,
             continue
         if s.kind == "arm":
             advance(0.05, lambda t: S.Reference())
-            ok, why = ctl.arm(sim.time())
+            ok, why = loop.arm()
             if not ok:
                 raise RuntimeError(f"arm refused: {why}")
             continue
@@ -226,10 +172,12 @@ def fly(sc: S.Scenario, controller_type: str, control_rate_hz: float = 200.0,
             continue
     if stages:
         stages[-1][2] = sim.time()
-    t = np.array(log_t)
-    refa = np.array(log_ref)
-    meas = np.array(log_meas)
-    vane = np.array(log_vane)
+    t = np.concatenate([lg.time_s for lg in logs])
+    refa = np.concatenate([lg.reference for lg in logs])
+    meas = np.stack([np.concatenate([lg.roll for lg in logs]),
+                     np.concatenate([lg.pitch for lg in logs]),
+                     np.concatenate([lg.yaw for lg in logs])], axis=1)
+    vane = np.concatenate([lg.achieved_torque_frd[:, :2] for lg in logs])
     res.axes = M.stage_axis_metrics(t, refa, meas, [tuple(x) for x in stages])
     held = ({tuple(sorted(load.slots)) for load in sim.loads}
             if sim.loads and hasattr(sim.loads[0], "slots") else None)

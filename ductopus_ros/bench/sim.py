@@ -2,8 +2,9 @@
 
 Prints, for the core simulator at its default 1 kHz RK4:
   * plant only (open-loop hover, no controller),
-  * closed loop with the project's AttitudeController + Allocator (mocap at 120 Hz, control on
-    every frame + 200 Hz ticks), with the share of wall time spent in each part,
+  * closed loop (core/sim/closed_loop.py) with the project's mocap pipeline, AttitudeController
+    and Allocator (mocap at 120 Hz, control on every frame + 200 Hz ticks), with the share of
+    wall time spent in each part,
 and for the ROS graph: sim (lockstep, truth on `state`, /clock) + attitude_controller +
 actuator_allocator on simulated time, armed and hovering, measured from /clock over wall time.
 Targets: core closed loop >= 200x, ROS lockstep >= 1x.
@@ -23,7 +24,8 @@ from pathlib import Path
 from ductopus_ros.bench import ROOT
 from ductopus_ros.core.allocation.actuator_allocator import Allocator
 from ductopus_ros.core.control.attitude_controller import AttitudeController, Setpoint
-from ductopus_ros.core.sim.sim import CoreClosedLoop, InitialParams, SimConfig, Simulator
+from ductopus_ros.core.sim.closed_loop import ClosedLoop
+from ductopus_ros.core.sim.sim import InitialParams, SimConfig, Simulator
 from ductopus_ros.core.util.params import VehicleParams
 from ductopus_ros.core.util.stamps import stamp_to_s
 
@@ -69,12 +71,13 @@ def bench_closed_loop(seconds: float, repeats: int = 3
     for i in range(repeats):
         sim = Simulator(V, HOVER)
         ctl, alloc = AttitudeController(V), Allocator(V)
-        loop = CoreClosedLoop(sim, ctl, alloc)
+        loop = ClosedLoop(sim, ctl, alloc)
         timers = {}
         if i == repeats - 1:            # the breakdown on the last run only (wrappers cost a bit)
             timers = {"physics (Simulator.advance)": _Timed(sim, "advance"),
                       "controller (AttitudeController.step)": _Timed(ctl, "step"),
-                      "allocator (Allocator.allocate)": _Timed(alloc, "allocate")}
+                      "allocator (Allocator.allocate)": _Timed(alloc, "allocate"),
+                      "mocap pipeline (MocapPipeline.process)": _Timed(loop.pipeline, "process")}
         sp = Setpoint(thrust_n=V.hover_thrust_n)
         t0, c0 = time.perf_counter(), time.process_time()
         loop.run(seconds, sp, log=False)
@@ -84,7 +87,7 @@ def bench_closed_loop(seconds: float, repeats: int = 3
             for name, t in timers.items():
                 shares[name] = (t.total / wall, t.total / t.calls * 1e6, t.calls)
             rest = wall - sum(t.total for t in timers.values())
-            shares["loop glue (CoreClosedLoop)"] = (rest / wall, float("nan"), 0)
+            shares["loop glue (ClosedLoop)"] = (rest / wall, float("nan"), 0)
         else:
             rtfs.append(seconds / wall)
             cpus.append(seconds / max(cpu, 1e-9))
@@ -101,7 +104,7 @@ def bench_rate_tradeoff(seconds: float, rate_hz: float) -> tuple[float, float]:
     def run(rate: float):
         cfg = dataclasses.replace(HOVER, physics=dataclasses.replace(HOVER.physics, rate_hz=rate))
         sim = Simulator(V, cfg)
-        loop = CoreClosedLoop(sim, AttitudeController(V), Allocator(V))
+        loop = ClosedLoop(sim, AttitudeController(V), Allocator(V))
         t0 = time.perf_counter()
         loop.run(1.0, Setpoint(thrust_n=V.hover_thrust_n))
         sim.set_magnets([0, 0, 1, 0, 0, 0, 0, 0])

@@ -1,13 +1,14 @@
 """Benchmark of the slot manager's attached-load estimation, ROS-free.
 
-Flies the core closed loop (core.sim.sim.Simulator +
-core.control.attitude_controller.AttitudeController + core.allocation.actuator_allocator.Allocator,
-hovering at 1 m) and feeds every controller step's ESO output to
-core.payload.slot_manager.SlotManager, as the node graph does. For each of the paper's loads
-(25, 35, 45 g on one magnet, 65 g on two adjacent magnets) on every slot: magnetise (undeclared),
-hand the load to the sim, and measure whether the manager attributes it to the right slot,
-the mass error and the detection delay in simulated time; then drop it by switching the
-magnet off behind the manager's back and check that the drop is detected.
+Flies the core closed loop (core.sim.closed_loop.ClosedLoop: the simulator, the mocap pipeline,
+core.control.attitude_controller.AttitudeController and core.allocation.actuator_allocator.Allocator,
+hovering at 1 m) with core.payload.slot_manager.SlotManager in it: every control step's ESO
+output goes to the manager and the board's magnets follow its duties, as in the node graph. For
+each of the paper's loads (25, 35, 45 g on one magnet, 65 g on two adjacent magnets) on every
+slot: magnetise (undeclared), hand the load to the sim, and measure whether the manager
+attributes it to the right slot, the mass error and the detection delay in simulated time; then
+drop it by switching the magnet off on the board behind the manager's back
+(ClosedLoop.force_magnet) and check that the drop is detected.
 
     python -m ductopus_ros.bench.slots [--gust-torque 0.002] [--quick]
 
@@ -25,31 +26,25 @@ import numpy as np
 from ductopus_ros.core.allocation.actuator_allocator import Allocator
 from ductopus_ros.core.control.attitude_controller import AttitudeController, Setpoint
 from ductopus_ros.core.payload import slot_manager as S
+from ductopus_ros.core.sim.closed_loop import ClosedLoop
 from ductopus_ros.core.sim.dynamics import GustParams
-from ductopus_ros.core.sim.sim import CoreClosedLoop, InitialParams, SimConfig, Simulator
+from ductopus_ros.core.sim.sim import InitialParams, SimConfig, Simulator
 from ductopus_ros.core.util.params import VehicleParams
 
 
-class EsoTap:
-    """The controller, unchanged, with each step's ESO output fed to the slot manager."""
+class Watch:
+    """After every control step: the first time (sim) a predicate on the manager held."""
 
-    def __init__(self, controller, manager: S.SlotManager, sim: Simulator) -> None:
-        self._ctl, self._m, self._sim = controller, manager, sim
-        self.watch = None            # predicate on the manager; hit_s = first time it held
+    def __init__(self) -> None:
+        self.predicate = None
         self.hit_s = math.nan
 
-    def step(self, *args, **kwargs):
-        out = self._ctl.step(*args, **kwargs)
-        e = out.eso
-        t = self._sim.time()
-        self._m.on_eso(S.EsoSample(t, e.mode == 1, tuple(e.disturbance_torque), tuple(e.z2),
-                                   e.estimated_mass), t)
-        if self.watch is not None and math.isnan(self.hit_s) and self.watch():
-            self.hit_s = t
-        return out
+    def arm(self, predicate) -> None:
+        self.predicate, self.hit_s = predicate, math.nan
 
-    def __getattr__(self, name):
-        return getattr(self._ctl, name)
+    def __call__(self, now_s: float, out, res) -> None:
+        if self.predicate is not None and math.isnan(self.hit_s) and self.predicate():
+            self.hit_s = now_s
 
 
 def run_case(v: VehicleParams, slots: tuple[int, ...], mass: float, gust_torque: float,
@@ -59,8 +54,9 @@ def run_case(v: VehicleParams, slots: tuple[int, ...], mass: float, gust_torque:
     sim = Simulator(v, cfg)
     m = S.SlotManager(v, S.SlotManagerParams())
     m.adopt(0.0, board=[0.0] * 8)
-    tap = EsoTap(AttitudeController(v), m, sim)
-    loop = CoreClosedLoop(sim, tap, Allocator(v))
+    loop = ClosedLoop(sim, AttitudeController(v), Allocator(v), slot_manager=m)
+    watch = Watch()
+    loop.observers.append(watch)
     g = v.body.gravity_m_s2
     load = 0.0
 
@@ -71,8 +67,8 @@ def run_case(v: VehicleParams, slots: tuple[int, ...], mass: float, gust_torque:
     paired = slots[1] if len(slots) == 2 else 0
     reply = m.request(slots[0], 1, 0.0, paired, force=True, now_s=sim.time())
     assert reply.success, reply.message
-    sim.set_magnets(m.duties(sim.time()))
-    tap.hit_s, tap.watch = math.nan, lambda: m.slot(slots[0]).load == S.LoadStatus.ATTACHED
+    loop.drive_magnets()
+    watch.arm(lambda: m.slot(slots[0]).load == S.LoadStatus.ATTACHED)
     t0 = sim.time()
     res = sim.attach_load(list(slots), mass)
     if not res.success:
@@ -82,19 +78,17 @@ def run_case(v: VehicleParams, slots: tuple[int, ...], mass: float, gust_torque:
     s = m.slot(slots[0])
     attached = sorted(x.number for x in m.slots if x.load == S.LoadStatus.ATTACHED)
     out = dict(slots=slots, mass=mass, attached=attached, est=s.estimated_mass_kg,
-               delay=tap.hit_s - t0, event=m.last_event)
+               delay=watch.hit_s - t0, event=m.last_event)
     out["ok"] = attached == sorted(slots) and math.isfinite(s.estimated_mass_kg)
     # Drop: the board loses the magnet(s) while the manager still commands them on.
-    duties = list(m.duties(sim.time()))
     for k in slots:
-        duties[k - 1] = 0.0
-    sim.set_magnets(duties)
+        loop.force_magnet(k, 0.0)
     load -= mass
-    tap.hit_s, tap.watch = math.nan, lambda: m.slot(slots[0]).load == S.LoadStatus.DROPPED
+    watch.arm(lambda: m.slot(slots[0]).load == S.LoadStatus.DROPPED)
     t1 = sim.time()
     fly(3.0)
     out["drop_seen"] = m.slot(slots[0]).load == S.LoadStatus.DROPPED
-    out["drop_delay"] = tap.hit_s - t1
+    out["drop_delay"] = watch.hit_s - t1
     return out
 
 

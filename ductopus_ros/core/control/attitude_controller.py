@@ -34,7 +34,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..allocation.actuator_allocator import Allocator, AllocatorConfig
 from ..util.frames import wrap_angle
 from ..util.params import ParameterError, VehicleParams, spec
 from .eso import DISCRETIZATIONS
@@ -69,10 +68,11 @@ def _pid_defaults(w: tuple[float, ...], a: float = 0.5) -> tuple[tuple[float, ..
             tuple(round(v[2], 6) for v in g))
 
 
-# Defaults: tuned on the roll-axis model of simulate_roll_load_step (servo 20 ms lag + 860 unit/s
-# slew, 120 Hz mocap with 5 ms latency and 1e-4 rad noise, 30 Hz rate filter) by a sweep over the
-# 65 g attach (ductopus_ros/bench/control.py --sweep), then checked in the 6-DOF core simulator
-# (core/sim/sim.py) on the paper's 25/35/45/65 g sequence at mocap noise 1e-4 and 1e-3 rad:
+# Defaults: tuned on the roll-axis plant (core/sim/roll_axis.py: servo 20 ms lag + 860 unit/s
+# slew; core/sim/load_step.py: 120 Hz mocap with 5 ms latency and 1e-4 rad noise, 30 Hz rate
+# filter) by a sweep over the 65 g attach (ductopus_ros/bench/control.py --sweep), then checked
+# in the 6-DOF core simulator (core/sim/sim.py) on the paper's 25/35/45/65 g sequence at mocap
+# noise 1e-4 and 1e-3 rad:
 # w_c = 10, w_o = 4 w_c meets peak <= 3 deg / recovery <= 1 s at both noise levels. Faster
 # observers (w_o = 5..7 w_c) are better on the axis model at low noise but turn 1e-3 rad mocap
 # noise into torque noise that eats the servo slew (limit cycles); w_c is bounded by the servo.
@@ -736,127 +736,3 @@ class AttitudeController:
     def measurement_age_s(self, now_s: float) -> float:
         t = self._last_meas_arrival_s
         return math.inf if t is None else now_s - t
-
-
-# ----------------------------------------------------------------------------------------------
-# a reference single-axis closed loop (tests, tuning, ductopus_ros/bench/control.py)
-# ----------------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class AxisLoopResult:
-    """Roll response of :func:`simulate_roll_load_step`."""
-
-    t_s: np.ndarray
-    roll_rad: np.ndarray
-    torque_cmd_n_m: np.ndarray
-    load_torque_n_m: float
-    step_time_s: float
-    peak_deviation_deg: float
-    recovery_time_s: float           # after the step, until |roll| stays below recovery_band
-    iae_rad_s: float                 # integral of |roll| from the step to the end
-    tick_times_s: np.ndarray         # CPU time of each AttitudeController.step (time_ticks)
-
-
-def simulate_roll_load_step(vehicle: VehicleParams, config: ControllerConfig, *,
-                            load_torque_n_m: float = 0.11, step_time_s: float = 0.5,
-                            initial_load_torque_n_m: float = 0.0,
-                            duration_s: float = 2.5, mocap_rate_hz: float = 120.0,
-                            mocap_latency_s: float = 0.005, control_rate_hz: float = 200.0,
-                            physics_dt_s: float = 0.0005, recovery_band_deg: float = 0.5,
-                            measurement_noise_rad: float = 0.0001, rate_cutoff_hz: float = 30.0,
-                            seed: int = 1,
-                            time_ticks: bool = False) -> AxisLoopResult:
-    """Roll axis of the vehicle at hover with a step load torque (a load handed onto a slot).
-
-    The plant is the rigid roll axis I_x phi'' = tau_vane + tau_load with the real actuator path:
-    :class:`Allocator` (vane angles), a first-order servo lag with the servo slew limit, and
-    :func:`actuator_model.wrench_from_actuators` for the torque the vanes produce. The state is
-    sampled at ``mocap_rate_hz`` with white attitude noise ``measurement_noise_rad`` (the mocap
-    emulator's default 1e-4 rad) and delivered ``mocap_latency_s`` later; the body rate is the
-    difference of consecutive noisy angles, low-passed at ``rate_cutoff_hz`` as mocap_ingest does
-    (0: raw difference). The controller steps on each sample and on a ``control_rate_hz`` tick in
-    between (predict-only), fed the achieved torque of the allocator, as in the node graph.
-    """
-    import time as _time
-
-    from ..allocation.actuator_model import wrench_from_actuators
-
-    allocator = Allocator(vehicle, AllocatorConfig())
-    ctl = AttitudeController(vehicle, config)
-    vane = vehicle.vane
-    inertia = vehicle.body.inertia_kg_m2[0]
-    thrust = vehicle.hover_thrust_n
-    sp = Setpoint(thrust_n=thrust)
-    rng = np.random.default_rng(seed)
-    n = int(round(duration_s / physics_dt_s))
-    mocap_every = 1.0 / mocap_rate_hz
-    ctl_every = 1.0 / control_rate_hz
-    phi = 0.0
-    rate = 0.0
-    rotor_speed = allocator.allocate(thrust, np.zeros(3), True).rotor_speed_rad_s
-    vanes = np.zeros(4)
-    vane_cmd = np.zeros(4)
-    achieved: tuple[float, np.ndarray] | None = None
-    pending: list[tuple[float, StateSample]] = []
-    next_capture = 0.0
-    next_tick = 0.0
-    armed = False
-    ts, rolls, cmds, ticks = [], [], [], []
-    tau_servo = vane.servo_time_constant_s
-    slew = vane.servo_rate_max * physics_dt_s
-    prev_angle: float | None = None
-    rate_meas = 0.0
-    alpha = 1.0 - math.exp(-2.0 * math.pi * rate_cutoff_hz * mocap_every) if rate_cutoff_hz > 0 else 1.0
-    for k in range(n):
-        t = k * physics_dt_s
-        if t + 1e-12 >= next_capture:
-            noise = float(rng.normal(0.0, measurement_noise_rad)) if measurement_noise_rad > 0 else 0.0
-            angle = phi + noise
-            if prev_angle is not None:
-                rate_meas += alpha * ((angle - prev_angle) / mocap_every - rate_meas)
-            prev_angle = angle
-            pending.append((t + mocap_latency_s,
-                            StateSample(t, angle, 0.0, 0.0, (rate_meas, 0.0, 0.0))))
-            next_capture += mocap_every
-        meas = None
-        if pending and t + 1e-12 >= pending[0][0]:
-            meas = pending.pop(0)[1]
-            meas = replace(meas, age_s=t - meas.stamp_s)
-        if meas is not None or t + 1e-12 >= next_tick:
-            t0 = _time.thread_time_ns() if time_ticks else 0
-            out = ctl.step(t, meas, sp, achieved)
-            if time_ticks:
-                ticks.append((_time.thread_time_ns() - t0) * 1e-9)
-            if not armed and meas is not None:
-                armed = ctl.arm(t)[0]
-            res = allocator.allocate(out.thrust_n, out.torque_frd, out.mode in (MODE_ARMED, MODE_FAILSAFE))
-            achieved = (res.thrust_n, res.torque_frd)
-            vane_cmd = res.vane_angle
-            if t + 1e-12 >= next_tick:
-                next_tick += ctl_every
-        # servo: first-order lag with slew limit
-        if tau_servo > 0:
-            dv = (vane_cmd - vanes) * (physics_dt_s / max(tau_servo, physics_dt_s))
-        else:
-            dv = vane_cmd - vanes
-        vanes = vanes + np.clip(dv, -slew, slew)
-        tau = wrench_from_actuators(rotor_speed, vanes, vehicle.rotor, vane).torque_n_m[0]
-        load = initial_load_torque_n_m + (load_torque_n_m if t >= step_time_s else 0.0)
-        acc = (tau + load) / inertia
-        rate += acc * physics_dt_s
-        phi += rate * physics_dt_s
-        ts.append(t)
-        rolls.append(phi)
-        cmds.append(float(ctl.output.torque_frd[0]))
-    t_arr = np.array(ts)
-    r_arr = np.array(rolls)
-    after = t_arr >= step_time_s
-    dev = np.abs(r_arr[after])
-    band = math.radians(recovery_band_deg)
-    outside = np.nonzero(dev > band)[0]
-    recovery = 0.0 if outside.size == 0 else float(t_arr[after][outside[-1]] - step_time_s + physics_dt_s)
-    if outside.size and outside[-1] == dev.size - 1:
-        recovery = math.inf
-    return AxisLoopResult(t_arr, r_arr, np.array(cmds), load_torque_n_m, step_time_s,
-                          math.degrees(float(dev.max())), recovery,
-                          float(np.sum(dev) * physics_dt_s), np.array(ticks))

@@ -15,13 +15,16 @@ point, so with loads the shifted CG turns it into the load torque of Sec. IV-B; 
 specific force it feels (:mod:`payloads`); the mocap emulator samples the reference point's
 pose on its own schedule.
 
+The parameter records are in :mod:`.sim_params`; the closed loop with the controller, the
+mocap pipeline and the slot manager is :mod:`.closed_loop`.
+
 Poses reported (truth and mocap) are of the airframe reference point — the bare vehicle's CG,
 where the mocap rigid body's origin is defined — not of the shifting combined CG.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -29,128 +32,24 @@ import numpy as np
 from ..allocation import actuator_model as AM
 from ..payload.attachment import SlotError, check_slots, load_position_frd
 from ..util import frames as F
-from ..util.params import VehicleParams, spec
-from .dynamics import GroundParams, GustParams, Gusts, PhysicsParams, RigidBody
-from .mocap_emulator import MocapEmulator, MocapFrame, MocapParams
+from ..util.params import VehicleParams
+from .dynamics import Gusts, RigidBody
+from .mocap_emulator import MocapEmulator, MocapFrame
 from .payloads import AttachResult, DropEvent, Load, Payloads
+from .sim_params import (
+    ActuatorParams,
+    BatteryParams,
+    BoardParams,
+    ClockParams,
+    InitialParams,
+    NatNetParams,
+    SimConfig,
+    SimNodeParams,
+)
 
-
-@dataclass(frozen=True)
-class ActuatorParams:
-    """Actuator dynamics of the plant (time constants and slew rate come from the vehicle file)."""
-
-    lag_enabled: bool = spec(True, "", "apply rotor.time_constant_s and the vane servo rate limit "
-                             "+ lag (false: actuators follow commands instantly)")
-
-
-@dataclass(frozen=True)
-class InitialParams:
-    """Initial condition applied at start and on reset."""
-
-    altitude_m: float = spec(0.0, "m", "height of the airframe reference point above the mocap "
-                             "origin (up positive); at or below ground.rest_height_m: on the floor",
-                             lo=0.0, hi=100.0)
-    hovering: bool = spec(False, "", "start with the rotors at hover speed for the start mass "
-                          "(so attach tests need no take-off); held until the first armed "
-                          "actuator demand, disarmed demands before it are not applied")
-    north_m: float = spec(0.0, "m", "initial NED north", lo=-100.0, hi=100.0)
-    east_m: float = spec(0.0, "m", "initial NED east", lo=-100.0, hi=100.0)
-    yaw_rad: float = spec(0.0, "rad", "initial yaw (0 = nose north)", lo=-math.pi, hi=math.pi)
-
-
-@dataclass(frozen=True)
-class BatteryParams:
-    """A simple 4S LiPo: open-circuit voltage linear in charge used, ohmic sag (ASSUMPTION)."""
-
-    capacity_ah: float = spec(10.0, "Ah", "capacity (paper: 10000 mAh)", lo=0.01, hi=100.0)
-    voltage_full_v: float = spec(16.8, "V", "open-circuit voltage full", lo=1.0, hi=60.0)
-    voltage_empty_v: float = spec(14.0, "V", "open-circuit voltage empty", lo=1.0, hi=60.0)
-    internal_resistance_ohm: float = spec(0.015, "ohm", "internal resistance", lo=0.0, hi=1.0)
-    hover_current_a: float = spec(22.0, "A", "current at hover thrust of the bare vehicle "
-                                  "(ASSUMPTION); current ~ thrust^1.5", lo=0.0, hi=200.0)
-    idle_current_a: float = spec(0.5, "A", "avionics current", lo=0.0, hi=10.0)
-
-
-@dataclass(frozen=True)
-class SimConfig:
-    """Everything the core simulator needs besides the vehicle (node parameters of the same names)."""
-
-    physics: PhysicsParams = field(default_factory=PhysicsParams)
-    ground: GroundParams = field(default_factory=GroundParams)
-    gust: GustParams = field(default_factory=GustParams)
-    mocap: MocapParams = field(default_factory=MocapParams)
-    actuators: ActuatorParams = field(default_factory=ActuatorParams)
-    initial: InitialParams = field(default_factory=InitialParams)
-    battery: BatteryParams = field(default_factory=BatteryParams)
-    seed: int = spec(1, "", "random seed of gusts (mocap has mocap.seed)", lo=0, hi=2**31 - 1)
-
-
-@dataclass(frozen=True)
-class ClockParams:
-    publish: bool = spec(False, "", "publish /clock with the simulated time and stamp every "
-                         "message with it (run the other nodes with use_sim_time:=true)")
-
-
-@dataclass(frozen=True)
-class BoardParams:
-    """Which flight-board interface the sim presents."""
-
-    mode: str = spec("ros", "", "ros: consume actuators/command + slots/magnets and publish "
-                     "board/status; mavlink: act as the flight board over MAVLink "
-                     "(core/sim/board_standin.py) for mavlink_bridge", choices=("ros", "mavlink"))
-    connection: str = spec("udpin:127.0.0.1:14560", "", "pymavlink connection string of the "
-                           "board side (mavlink mode)")
-    system_id: int = spec(1, "", "MAVLink system id of the board (mavlink mode)", lo=1, hi=255)
-    watchdog_timeout_s: float = spec(0.2, "s", "armed and no actuator command for this long "
-                                     "(simulated time) -> rotors stop; magnets stay as they are",
-                                     lo=0.001, hi=10.0)
-    status_rate_hz: float = spec(10.0, "Hz", "board/status rate (ros mode)", lo=0.1, hi=200.0)
-    signing_key_hex: str = spec("", "", "64 hex digits: MAVLink 2 signing key (mavlink mode; "
-                                "empty: unsigned)")
-
-
-@dataclass(frozen=True)
-class NatNetParams:
-    """Stream the emulated mocap as OptiTrack Motive does (core/sim/motive_server.py)."""
-
-    enabled: bool = spec(False, "", "serve NatNet on UDP (loopback by default)")
-    bind_address: str = spec("127.0.0.1", "", "local address of the command and data sockets")
-    command_port: int = spec(1510, "", "command port (Motive: 1510; 0: any free port, logged)",
-                             lo=0, hi=65535)
-    data_port: int = spec(1511, "", "data port (Motive: 1511; 0: any free port, logged)",
-                          lo=0, hi=65535)
-    multicast_address: str = spec("", "", "multicast group for frames (e.g. 239.255.42.99); "
-                                  "empty: unicast to connected clients")
-    version: tuple[int, ...] = spec((4, 1, 0, 0), "", "NatNet bitstream version streamed "
-                                    "[major, minor, build, revision]: 3.0, 3.1, 4.0 or 4.1",
-                                    lo=0, hi=255, length=4)
-    rigid_body_name: str = spec("ductopus", "", "rigid body name in the model definitions")
-    rigid_body_id: int = spec(1, "", "streaming id of the rigid body", lo=0, hi=65535)
-    up_axis: str = spec("y", "", "Motive up axis: y (default) or z", choices=("y", "z"))
-
-
-@dataclass(frozen=True)
-class SimNodeParams:
-    """Parameters of the ``sim`` node besides :class:`SimConfig` and the vehicle."""
-
-    publish_state: bool = spec(False, "", "also publish the true state on `state` "
-                               "(source SOURCE_SIM_TRUTH) so control nodes run without mocap_ingest")
-    truth_rate_hz: float = spec(200.0, "Hz", "rate of sim/true_state (and `state`)",
-                                lo=1.0, hi=1000.0)
-    lockstep: bool = spec(False, "", "advance one lockstep_period_s only when the actuator command "
-                          "for the previous step has arrived (deterministic closed loop)")
-    lockstep_period_s: float = spec(0.005, "s", "simulated time per lockstep step (a control "
-                                    "period)", lo=0.0005, hi=0.1)
-    lockstep_timeout_s: float = spec(0.5, "s", "wall time to wait for the command before "
-                                     "stepping anyway (counted)", lo=0.001, hi=60.0)
-    real_time_factor: float = spec(1.0, "1", "simulated seconds per wall second (not lockstep)",
-                                   lo=0.01, hi=100.0)
-    pacing_period_s: float = spec(0.002, "s", "wall period of the real-time pacing timer",
-                                  lo=0.0005, hi=0.1)
-    clock: ClockParams = field(default_factory=ClockParams)
-    board: BoardParams = field(default_factory=BoardParams)
-    natnet: NatNetParams = field(default_factory=NatNetParams)
-
+# the parameter records live in sim_params; imported from here by the sim node and the tools
+__all__ = ["ActuatorDemand", "ActuatorParams", "BatteryParams", "BoardParams", "ClockParams",
+           "InitialParams", "NatNetParams", "SimConfig", "SimNodeParams", "Simulator", "TrueState"]
 
 @dataclass(frozen=True)
 class ActuatorDemand:
@@ -191,11 +90,12 @@ class TrueState:
 class Simulator:
     """Vehicle + loads + magnets + mocap + battery, advanced in fixed physics steps."""
 
-    def __init__(self, vehicle: VehicleParams = VehicleParams(), config: SimConfig = SimConfig(),
+    def __init__(self, vehicle: VehicleParams = VehicleParams(), config: SimConfig | None = None,
                  *, command_timeout_s: float = 0.0) -> None:
         """``command_timeout_s`` > 0: the board's watchdog — armed and no demand for that long
         (simulated time) stops the rotors (vanes and magnets stay as they are). It runs from the
         first demand on, so an ``initial.hovering`` start holds its hover speeds until then."""
+        config = SimConfig() if config is None else config
         self.vehicle = vehicle
         self.config = config
         if not (command_timeout_s >= 0.0 and math.isfinite(command_timeout_s)):
@@ -224,6 +124,23 @@ class Simulator:
         """Simulated time (s), an exact multiple of the physics step."""
         return self._k * self.dt_s
 
+    @property
+    def step_count(self) -> int:
+        """Physics steps since the last reset (:meth:`time` = step_count * dt_s)."""
+        return self._k
+
+    def next_mocap_arrival_s(self) -> float:
+        """Earliest time the next mocap frame can arrive (a lower bound: jitter may delay it)."""
+        return self.mocap.next_arrival_s()
+
+    def set_external_torque(self, torque_frd: Sequence[float]) -> None:
+        """A disturbance torque about the CG (N m, FRD) held from now on (zeros: none); e.g. the
+        load torque of a payload without modelling its mass."""
+        tx, ty, tz = (float(x) for x in torque_frd)
+        if not math.isfinite(tx + ty + tz):
+            raise ValueError(f"external torque {torque_frd}: expected finite values")
+        self._ext = (tx, ty, tz)
+
     def reset(self, initial: InitialParams | None = None) -> TrueState:
         """Back to the initial condition: no loads, magnets off, actuators as the condition says."""
         cfg = self.config
@@ -236,6 +153,7 @@ class Simulator:
         self.gusts = Gusts(cfg.gust, self.dt_s, cfg.seed)
         self.mocap = MocapEmulator(cfg.mocap)
         self._c = (0.0, 0.0, 0.0)
+        self._ext = (0.0, 0.0, 0.0)
         q = F.quat_from_euler_zyx(0.0, 0.0, init.yaw_rad)
         z = cfg.ground.floor_z_ned_m - init.altitude_m
         if cfg.ground.enabled:
@@ -331,6 +249,9 @@ class Simulator:
             if self._advance_actuators():
                 self._wrench = self._wrench_now()
             thrust, tx, ty, tz = self._wrench
+            ex, ey, ez = self._ext
+            if ex or ey or ez:
+                tx, ty, tz = tx + ex, ty + ey, tz + ez
             cx, cy, _ = self._c
             # thrust (0, 0, -T) through the reference point at -c from the CG: (-c) x F
             if gusts.active:
@@ -535,129 +456,3 @@ class Simulator:
     @property
     def battery_remaining(self) -> float:
         return max(0.0, 1.0 - self.charge_used_ah / self.config.battery.capacity_ah)
-
-
-# ----------------------------------------------------------------------------------------------
-# ROS-free closed loop: the simulator with the project's own controller and allocator
-# ----------------------------------------------------------------------------------------------
-
-@dataclass
-class ClosedLoopLog:
-    """What :class:`CoreClosedLoop` recorded, one row per control step (numpy arrays)."""
-
-    time_s: np.ndarray
-    roll: np.ndarray
-    pitch: np.ndarray
-    yaw: np.ndarray
-    position_ned: np.ndarray
-    thrust_n: np.ndarray
-    torque_frd: np.ndarray
-    mode: np.ndarray
-
-
-class CoreClosedLoop:
-    """Simulator + :class:`controller.AttitudeController` + :class:`allocation.Allocator`, no ROS.
-
-    The controller steps on every mocap frame as it arrives (the state derived from the frame as
-    mocap_ingest would: ZYX angles, body rates and velocity from consecutive frames) and on a
-    fixed-rate tick between frames (predict-only), fed the allocator's achieved wrench — the
-    node graph's timing, without the middleware. ``use_truth`` feeds the true state instead.
-    """
-
-    def __init__(self, sim: Simulator, controller, allocator, *, control_rate_hz: float = 200.0,
-                 use_truth: bool = False) -> None:
-        self.sim = sim
-        self.controller = controller
-        self.allocator = allocator
-        self.tick_s = 1.0 / control_rate_hz
-        self.use_truth = use_truth
-        self._next_tick = sim.time()
-        self._achieved = None
-        self._prev_frame: MocapFrame | None = None
-        self.control_steps = 0
-        self.measurements = 0
-        self._armed_once = False
-
-    def _sample(self, frame: MocapFrame, now_s: float):
-        from ..control.attitude_controller import StateSample
-
-        prev = self._prev_frame
-        self._prev_frame = frame
-        q = np.array(frame.q_ned_frd)
-        rate = (0.0, 0.0, 0.0)
-        vel = (0.0, 0.0, 0.0)
-        if prev is not None and frame.capture_time_s > prev.capture_time_s:
-            dt = frame.capture_time_s - prev.capture_time_s
-            rate = tuple(float(x) for x in F.body_rate_from_quats(prev.q_ned_frd, q, dt))
-            vel = tuple((a - b) / dt for a, b in zip(frame.position_ned, prev.position_ned, strict=True))
-        roll, pitch, yaw = F.euler_zyx_from_quat(q)
-        return StateSample(frame.capture_time_s, roll, pitch, yaw, rate, frame.position_ned, vel,
-                           frame.tracking_valid, age_s=now_s - frame.capture_time_s)
-
-    def _truth_sample(self):
-        from ..control.attitude_controller import StateSample
-
-        st = self.sim.true_state()
-        return StateSample(st.time_s, st.roll, st.pitch, st.yaw, tuple(st.body_rate_frd),
-                           tuple(st.position_ned), tuple(st.velocity_ned), True)
-
-    def run(self, duration_s: float, setpoint, *, arm: bool = True,
-            log: bool = True) -> ClosedLoopLog | None:
-        """Fly ``duration_s`` with a constant ``setpoint`` (controller.Setpoint)."""
-        sim, ctl, alloc = self.sim, self.controller, self.allocator
-        dt = sim.dt_s
-        k_end = sim._k + int(round(duration_s / dt))
-        rows: list[tuple] = []
-        mocap = sim.mocap
-        latency = sim.config.mocap.latency_s
-        while sim._k < k_end:
-            t = sim.time()
-            measurements = []
-            if self.use_truth:
-                if t + 1e-12 >= self._next_tick:
-                    measurements.append(self._truth_sample())
-            elif mocap.pending:
-                measurements = [self._sample(f, t) for f in sim.pop_mocap()]
-            out = None
-            for m in measurements:
-                out = ctl.step(t, m, setpoint, self._achieved)
-                self.measurements += 1
-                if arm and not self._armed_once and ctl.mode == 0 and m.valid:
-                    self._armed_once = ctl.arm(t)[0]
-                    out = ctl.step(t, None, setpoint, self._achieved)
-            if out is None and t + 1e-12 >= self._next_tick:
-                out = ctl.step(t, None, setpoint, self._achieved)
-            if t + 1e-12 >= self._next_tick:
-                self._next_tick += self.tick_s
-            if arm and not self._armed_once:
-                out = None      # keep the initial condition until the controller is armed
-            if out is not None:
-                self.control_steps += 1
-                res = alloc.allocate(out.thrust_n, out.torque_frd, out.mode in (1, 2))
-                self._achieved = (res.thrust_n, res.torque_frd)
-                sim.set_demand(res)
-                if log:
-                    s = sim.body.s
-                    qw, qx, qy, qz = s[6], s[7], s[8], s[9]
-                    roll, pitch, yaw = F.euler_zyx_from_quat((qw, qx, qy, qz))
-                    p, _ = sim._reference_pose()
-                    rows.append((t, roll, pitch, yaw, p, out.thrust_n, tuple(out.torque_frd),
-                                 out.mode))
-            # advance to the next event in one call: a control tick, a frame's arrival, or the
-            # earliest arrival of a frame captured meanwhile (same result as single steps)
-            event = self._next_tick
-            if not self.use_truth:
-                if mocap.pending:
-                    event = min(event, min(f.arrival_time_s for f in mocap._queue))
-                event = min(event, mocap.next_capture_s + latency)
-            n = max(1, math.ceil((event - t) / dt - 1e-9))
-            sim.advance(min(n, k_end - sim._k))
-        if not log:
-            return None
-        if not rows:
-            z = np.zeros(0)
-            return ClosedLoopLog(z, z, z, z, np.zeros((0, 3)), z, np.zeros((0, 3)), z)
-        cols = list(zip(*rows, strict=True))
-        return ClosedLoopLog(np.array(cols[0]), np.array(cols[1]), np.array(cols[2]),
-                             np.array(cols[3]), np.array(cols[4]), np.array(cols[5]),
-                             np.array(cols[6]), np.array(cols[7]))
