@@ -192,12 +192,12 @@ def test_gain_change_is_bumpless_and_type_switch_keeps_the_output() -> None:
     for k in range(30):
         out = c.step(t + k * PERIOD, sample(t + k * PERIOD, roll=0.01 * k / 30), sp)
     before = out.torque_frd.copy()
-    c.set_config(dataclasses.replace(c.config, ladrc=LadrcConfig(w_c_rad_s=(6.0, 6.0, 4.0),
+    c.set_params(dataclasses.replace(c.config, ladrc=LadrcConfig(w_c_rad_s=(6.0, 6.0, 4.0),
                                                                  w_o_rad_s=(30.0, 30.0, 20.0))))
     tt = t + 30 * PERIOD
     out = c.step(tt, None, sp)
     assert np.max(np.abs(out.torque_frd - before)) < 0.005
-    c.set_config(dataclasses.replace(c.config, controller_type="pid"))
+    c.set_params(dataclasses.replace(c.config, controller_type="pid"))
     out2 = c.step(tt + 0.001, None, sp)
     assert out2.eso.controller == 1
     assert np.max(np.abs(out2.torque_frd - out.torque_frd)) < 0.005

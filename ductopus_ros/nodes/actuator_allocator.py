@@ -70,7 +70,7 @@ class ActuatorAllocatorNode(Node):
 
     def _apply_config(self, config: AllocatorConfig) -> None:
         self.config = config
-        self.core.set_config(config)
+        self.core.set_params(config)
         self._arm_watchdog(self._timed_out)
 
     def _arm_watchdog(self, timed_out: bool) -> None:

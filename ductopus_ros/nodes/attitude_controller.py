@@ -182,7 +182,7 @@ class AttitudeControllerNode(Node):
             return SetParametersResult(successful=False, reason=str(exc))
         if config is not None:
             with self._lock:
-                self.core.set_config(config)
+                self.core.set_params(config)
                 self.config = config
             self.get_logger().info(f"parameters applied: {', '.join(sorted(ctl))}")
         if sched is not None:

@@ -104,7 +104,8 @@ class Allocator:
         self._vm = tuple(float(x) for x in vane_moment_matrix(vehicle.vane).ravel())
         self._wref2 = float(vehicle.vane.hover_speed_ref_rad_s) ** 2
 
-    def set_config(self, config: AllocatorConfig) -> None:
+    def set_params(self, config: AllocatorConfig) -> None:
+        """Apply new parameters (the node's live reconfiguration); takes effect next allocation."""
         self.config = config
 
     def yaw_range_n_m(self, thrust_n: float) -> tuple[float, float]:

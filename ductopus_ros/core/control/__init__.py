@@ -1,6 +1,7 @@
 """Attitude and position control: ESO, LADRC, the PID baseline, the outer loops, the attitude
-controller with its safety state machine (``attitude_controller``, wrapped by the
-attitude_controller node) and the teleop mapping (``teleop``, wrapped by the teleop node).
+controller (``attitude_controller``, wrapped by the attitude_controller node) with its parameters
+(``controller_config``), inputs and outputs (``controller_io``) and mode/safety state machine
+(``safety``), and the teleop mapping (``teleop``, wrapped by the teleop node).
 
 May import: ``core.util``, ``core.allocation`` (the controller holds an allocator and the
 actuator model for its torque limits and the ESO's actuator lag).

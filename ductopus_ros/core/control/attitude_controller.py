@@ -29,306 +29,55 @@ NaN/inf or invalid inputs are dropped and counted (``rejected_inputs``); they ne
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
-from typing import NamedTuple
+from dataclasses import replace
 
 import numpy as np
 
 from ..util.frames import wrap_angle
-from ..util.params import ParameterError, VehicleParams, spec
-from .eso import DISCRETIZATIONS
-from .ladrc import ActuatorLag, LadrcAxis, ReferenceShaper, check_bandwidths
-from .outer_loop import AltitudeConfig, AltitudeHold, PositionHold, PositionHoldConfig
-from .pid import PidAxis, pid_gains_for_bandwidth
+from ..util.params import VehicleParams
+from .controller_config import (
+    AXES,
+    CONTROLLER_LADRC,
+    CONTROLLER_PID,
+    CONTROLLER_TYPES,
+    THRUST_ALTITUDE,
+    THRUST_DIRECT,
+    ControllerConfig,
+    FailsafeConfig,
+    LadrcConfig,
+    PidConfig,
+    ReferenceConfig,
+    SchedulingConfig,
+)
+from .controller_io import (
+    MODE_ARMED,
+    MODE_DISARMED,
+    MODE_EMERGENCY,
+    MODE_FAILSAFE,
+    MODE_NAMES,
+    ControlOutput,
+    EsoSnapshot,
+    Setpoint,
+    StateSample,
+)
+from .ladrc import ActuatorLag, LadrcAxis, ReferenceShaper
+from .outer_loop import AltitudeHold, PositionHold
+from .pid import PidAxis
+from .safety import SafetyStateMachine
 
-MODE_DISARMED = 0
-MODE_ARMED = 1
-MODE_FAILSAFE = 2
-MODE_EMERGENCY = 3
-MODE_NAMES = {MODE_DISARMED: "DISARMED", MODE_ARMED: "ARMED", MODE_FAILSAFE: "FAILSAFE",
-              MODE_EMERGENCY: "EMERGENCY"}
-
-CONTROLLER_LADRC = 0
-CONTROLLER_PID = 1
-CONTROLLER_TYPES = {"ladrc": CONTROLLER_LADRC, "pid": CONTROLLER_PID}
-
-THRUST_DIRECT = 0
-THRUST_ALTITUDE = 1
-
-AXES = ("roll", "pitch", "yaw")
-
-
-# ----------------------------------------------------------------------------------------------
-# configuration
-# ----------------------------------------------------------------------------------------------
-
-def _pid_defaults(w: tuple[float, ...], a: float = 0.5) -> tuple[tuple[float, ...], ...]:
-    g = [pid_gains_for_bandwidth(x, a) for x in w]
-    return (tuple(round(v[0], 6) for v in g), tuple(round(v[1], 6) for v in g),
-            tuple(round(v[2], 6) for v in g))
-
-
-# Defaults: tuned on the roll-axis plant (core/sim/roll_axis.py: servo 20 ms lag + 860 unit/s
-# slew; core/sim/load_step.py: 120 Hz mocap with 5 ms latency and 1e-4 rad noise, 30 Hz rate
-# filter) by a sweep over the 65 g attach (ductopus_ros/bench/control.py --sweep), then checked
-# in the 6-DOF core simulator (core/sim/sim.py) on the paper's 25/35/45/65 g sequence at mocap
-# noise 1e-4 and 1e-3 rad:
-# w_c = 10, w_o = 4 w_c meets peak <= 3 deg / recovery <= 1 s at both noise levels. Faster
-# observers (w_o = 5..7 w_c) are better on the axis model at low noise but turn 1e-3 rad mocap
-# noise into torque noise that eats the servo slew (limit cycles); w_c is bounded by the servo.
-_W_C = (10.0, 10.0, 6.0)
-_W_O = (40.0, 40.0, 24.0)
-_PID_KP, _PID_KD, _PID_KI = _pid_defaults((8.0, 8.0, 5.0))
-
-
-@dataclass(frozen=True)
-class LadrcConfig:
-    """LADRC per axis [roll, pitch, yaw] (parameters ``ladrc.*``)."""
-
-    w_c_rad_s: tuple[float, ...] = spec(_W_C, "rad/s", "controller bandwidth per axis "
-                                        "(k_p = w_c^2, k_d = 2 w_c)", lo=0.0, lo_open=True,
-                                        hi=500.0, length=3)
-    w_o_rad_s: tuple[float, ...] = spec(_W_O, "rad/s", "observer bandwidth per axis "
-                                        "(poles at exp(-w_o h)); must be >= w_c, typically 3-5 x",
-                                        lo=0.0, lo_open=True, hi=2000.0, length=3)
-    b0_scale: tuple[float, ...] = spec((1.0, 1.0, 1.0), "1", "b0 = b0_scale / inertia per axis "
-                                       "(1: the vehicle's inertia)", lo=0.1, hi=10.0, length=3)
-    discretization: str = spec("current", "", "ESO discretisation: current (paper, exact ZOH) "
-                               "or euler (comparison)", choices=DISCRETIZATIONS)
-    actuator_model: bool = spec(True, "", "feed the ESO the achieved torque passed through the "
-                                "vehicle's servo/rotor lag and slew model (vane.servo_*, "
-                                "rotor.time_constant_s) instead of the raw demand")
-    delay_compensation_max_s: float = spec(0.05, "s", "run the ESO at the capture time of each "
-                                           "state sample (its age: header stamp to arrival) and "
-                                           "predict to now with the applied torques, for ages up "
-                                           "to this; 0: off (the paper's ESO, sample taken as "
-                                           "current)", lo=0.0, hi=0.5)
-
-    def __post_init__(self) -> None:
-        for i, axis in enumerate(AXES):
-            try:
-                check_bandwidths(self.w_c_rad_s[i], self.w_o_rad_s[i], axis)
-            except ValueError as exc:
-                raise ParameterError(f"ladrc: {exc}") from exc
-
-
-@dataclass(frozen=True)
-class PidConfig:
-    """PID baseline per axis [roll, pitch, yaw] in acceleration units times inertia (``pid.*``).
-
-    Defaults place the rigid-body poles at -w, -w, -w/2 with w = 8 rad/s (roll, pitch) and
-    5 rad/s (yaw), the best PID of the same tuning sweep as the LADRC defaults.
-    """
-
-    kp_1_s2: tuple[float, ...] = spec(_PID_KP, "1/s^2", "angle gain", lo=0.0, hi=1e6, length=3)
-    kd_1_s: tuple[float, ...] = spec(_PID_KD, "1/s", "body-rate gain", lo=0.0, hi=1e4, length=3)
-    ki_1_s3: tuple[float, ...] = spec(_PID_KI, "1/s^3", "integral gain", lo=0.0, hi=1e8, length=3)
-    integral_limit_n_m: tuple[float, ...] = spec((0.12, 0.12, 0.2), "N m", "clamp of the integral "
-                                                 "torque", lo=0.0, length=3)
-    rate_max_rad_s: tuple[float, ...] = spec((3.0, 3.0, 2.0), "rad/s", "limit of the rate demand "
-                                             "k_p/k_d e of the angle -> rate cascade", lo=0.0,
-                                             lo_open=True, length=3)
-
-
-@dataclass(frozen=True)
-class ReferenceConfig:
-    """Reference shaping per axis [roll, pitch, yaw] (``reference.*``): see ladrc.ReferenceShaper."""
-
-    enabled: bool = spec(True, "", "shape attitude references to what the vehicle can follow")
-    bandwidth_rad_s: tuple[float, ...] = spec((8.0, 8.0, 6.0), "rad/s", "profile bandwidth",
-                                              lo=0.0, lo_open=True, hi=1000.0, length=3)
-    rate_max_rad_s: tuple[float, ...] = spec((1.5, 1.5, 1.5), "rad/s", "profile rate limit",
-                                             lo=0.0, lo_open=True, length=3)
-    accel_max_rad_s2: tuple[float, ...] = spec((3.0, 3.0, 4.0), "rad/s^2",
-                                               "profile acceleration limit (roll/pitch: half the "
-                                               "vane authority / inertia: the servo slew needs "
-                                               "the rest)", lo=0.0, lo_open=True,
-                                               length=3)
-
-
-@dataclass(frozen=True)
-class FailsafeConfig:
-    """Stale-state failsafe (``failsafe.*``; docs/safety.md)."""
-
-    mocap_period_s: float = spec(1.0 / 120.0, "s", "nominal period of the state stream",
-                                 lo=0.0005, hi=1.0)
-    stale_frames: int = spec(3, "", "no fresh valid state for this many periods -> FAILSAFE "
-                             "(and arming refused)", lo=1, hi=1000)
-    thrust_fraction: float = spec(0.8, "1", "thrust the failsafe ramps down to, fraction of the "
-                                  "vehicle's hover thrust", lo=0.0, hi=1.0)
-    ramp_s: float = spec(1.0, "s", "duration of the thrust ramp", lo=0.0, hi=60.0)
-    timeout_s: float = spec(3.0, "s", "FAILSAFE -> DISARMED (rotors off) after this long",
-                            lo=0.0, hi=600.0)
-    pilot_lost_s: float = spec(3.0, "s", "pilot lost (teleop/pilot_lost true) this long while "
-                               "ARMED -> FAILSAFE; 0 disables", lo=0.0, hi=600.0)
-
-    @property
-    def stale_after_s(self) -> float:
-        return self.stale_frames * self.mocap_period_s
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """All parameters of the attitude controller core (ROS parameters of attitude_controller)."""
-
-    controller_type: str = spec("ladrc", "", "ladrc (paper) or pid (baseline)",
-                                choices=tuple(CONTROLLER_TYPES))
-    torque_limit_n_m: tuple[float, ...] = spec((0.12, 0.12, 0.2), "N m", "limit of the torque "
-                                               "demand per axis (roll/pitch: vane authority)",
-                                               lo=0.0, lo_open=True, length=3)
-    thrust_max_n: float = spec(30.0, "N", "limit of the thrust demand", lo=0.0, lo_open=True)
-    tilt_max_rad: float = spec(0.5, "rad", "limit of the roll/pitch reference", lo=0.0,
-                               lo_open=True, hi=1.4)
-    arm_tilt_max_rad: float = spec(0.35, "rad", "arming refused when |roll| or |pitch| exceeds this",
-                                   lo=0.0, lo_open=True, hi=3.2)
-    achieved_timeout_s: float = spec(0.05, "s", "an achieved wrench older than this is ignored and "
-                                     "the ESO is fed the (limited) demand instead", lo=0.0)
-    ladrc: LadrcConfig = field(default_factory=LadrcConfig)
-    pid: PidConfig = field(default_factory=PidConfig)
-    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
-    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
-    altitude: AltitudeConfig = field(default_factory=AltitudeConfig)
-    position: PositionHoldConfig = field(default_factory=PositionHoldConfig)
-
-
-@dataclass(frozen=True)
-class SchedulingConfig:
-    """How the attitude_controller node runs the core (parameters ``scheduling.*``; node only).
-
-    While flying (ARMED, FAILSAFE) the node steps the controller on every new state at once and,
-    when no state has come for one period, on a tick (predict-only ESO steps), so commands leave
-    at least at ``rate_hz`` and never more than one per period beyond the states. On the ground
-    (DISARMED, EMERGENCY: the rotor demand is zero) it ticks and publishes at ``idle_rate_hz``
-    only, mode changes at once.
-    """
-
-    rate_hz: float = spec(200.0, "Hz", "control rate while flying: at least one step and "
-                          "command per 1/rate_hz (200 default, 500 supported)", lo=10.0, hi=2000.0)
-    idle_rate_hz: float = spec(10.0, "Hz", "rate of ticks and of control/wrench + control/eso "
-                               "while DISARMED or EMERGENCY (zero rotor demand; mode changes "
-                               "are published at once)", lo=1.0, hi=2000.0)
-    mode: str = spec("timer", "", "timer: an rclpy timer, restarted by every state step (one "
-                     "thread); thread: a dedicated control thread sleeping to absolute monotonic "
-                     "deadlines. With use_sim_time always timer. Read-only at run time",
-                     choices=("thread", "timer"))
-    gc_control: bool = spec(True, "", "freeze start-up objects and run the garbage collector "
-                            "in small steps right after a tick instead of at random times "
-                            "(read-only at run time)")
-    eso_every: int = spec(1, "", "publish control/eso every N-th step (1: every step)", lo=1,
-                          hi=1000)
-    eso_rate_max_hz: float = spec(100.0, "Hz", "publish control/eso at most this often while "
-                                  "flying (mode changes always at once; 0: no limit)", lo=0.0,
-                                  hi=10000.0)
-    diagnostics_rate_hz: float = spec(1.0, "Hz", "rate of /diagnostics", lo=0.1, hi=50.0)
-
-    def __post_init__(self) -> None:
-        if self.idle_rate_hz > self.rate_hz:
-            raise ParameterError(f"scheduling.idle_rate_hz = {self.idle_rate_hz:g} Hz is above "
-                                 f"scheduling.rate_hz = {self.rate_hz:g} Hz: the ground rate "
-                                 "must not exceed the flight rate")
-
-    @property
-    def idle_period_s(self) -> float:
-        return 1.0 / self.idle_rate_hz
-
-    @property
-    def period_s(self) -> float:
-        return 1.0 / self.rate_hz
-
-
-# ----------------------------------------------------------------------------------------------
-# inputs and outputs
-# ----------------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class StateSample:
-    """One state measurement (from AttitudeState): NED world, FRD body, ZYX Euler angles."""
-
-    stamp_s: float
-    roll: float
-    pitch: float
-    yaw: float
-    rate_frd: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    position_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    velocity_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    valid: bool = True
-    #: how long before the step it is handed to the controller the sample was captured (s): mocap
-    #: exposure to delivery plus transport. The LADRC observer corrects at the capture instant
-    #: (up to ladrc.delay_compensation_max_s); 0: treated as captured now (the paper's ESO).
-    age_s: float = 0.0
-
-    def finite(self) -> bool:
-        # One sum: NaN and inf propagate through it (and values near 1e308 overflow: garbage too).
-        r, p, v = self.rate_frd, self.position_ned, self.velocity_ned
-        return math.isfinite(self.stamp_s + self.roll + self.pitch + self.yaw + r[0] + r[1] + r[2]
-                             + p[0] + p[1] + p[2] + v[0] + v[1] + v[2])
-
-
-@dataclass(frozen=True)
-class Setpoint:
-    """Attitude reference (from AttitudeSetpoint)."""
-
-    roll: float = 0.0
-    pitch: float = 0.0
-    yaw: float = 0.0
-    yaw_rate: float = 0.0
-    thrust_n: float = 0.0
-    thrust_mode: int = THRUST_DIRECT
-    altitude_m: float = 0.0
-    climb_rate_m_s: float = 0.0
-    position_hold: bool = False
-    position_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-    def finite(self) -> bool:
-        vals = (self.roll, self.pitch, self.yaw, self.yaw_rate, self.thrust_n)
-        if not all(math.isfinite(v) for v in vals):
-            return False
-        if self.thrust_mode == THRUST_ALTITUDE and not (
-                math.isfinite(self.altitude_m) and math.isfinite(self.climb_rate_m_s)):
-            return False
-        if self.position_hold and not all(math.isfinite(v) for v in self.position_ned):
-            return False
-        return self.thrust_mode in (THRUST_DIRECT, THRUST_ALTITUDE)
-
-
-class EsoSnapshot(NamedTuple):
-    """The per-axis signals published on control/eso (arrays indexed roll, pitch, yaw).
-    A NamedTuple (immutable, cheap to build every tick)."""
-
-    mode: int
-    controller: int
-    reference: tuple[float, float, float]
-    z1: tuple[float, float, float]
-    z2: tuple[float, float, float]
-    z3: tuple[float, float, float]
-    u0: tuple[float, float, float]
-    u: tuple[float, float, float]
-    b0: tuple[float, float, float]
-    disturbance_torque: tuple[float, float, float]
-    altitude_active: bool
-    altitude_disturbance: float
-    estimated_mass: float
-    steps: int
-    predict_only_steps: int
-    rejected_inputs: int
-
-
-class ControlOutput(NamedTuple):
-    """What one step demands: thrust along body -z (N) and body FRD torque (N m). Immutable."""
-
-    thrust_n: float
-    torque_frd: np.ndarray
-    mode: int
-    eso: EsoSnapshot
-    source_stamp_s: float     # stamp of the latest state sample used (NaN: none yet)
-    measurement_used: bool    # this step corrected with a new measurement
-
+# the parameter and input/output records live in controller_config and controller_io; the nodes,
+# the simulator and the benchmarks import them from here
+__all__ = ["AXES", "CONTROLLER_LADRC", "CONTROLLER_PID", "CONTROLLER_TYPES", "MODE_ARMED",
+           "MODE_DISARMED", "MODE_EMERGENCY", "MODE_FAILSAFE", "MODE_NAMES", "THRUST_ALTITUDE",
+           "THRUST_DIRECT", "AttitudeController", "ControlOutput", "ControllerConfig",
+           "EsoSnapshot", "FailsafeConfig", "LadrcConfig", "PidConfig", "ReferenceConfig",
+           "SchedulingConfig", "Setpoint", "StateSample"]
 
 # ----------------------------------------------------------------------------------------------
 # the controller
 # ----------------------------------------------------------------------------------------------
 
-class AttitudeController:
+class AttitudeController(SafetyStateMachine):
     """LADRC / PID attitude control of the three axes with arming, failsafe and emergency stop."""
 
     def __init__(self, vehicle: VehicleParams, config: ControllerConfig | None = None) -> None:
@@ -396,7 +145,7 @@ class AttitudeController:
     def controller_id(self) -> int:
         return CONTROLLER_TYPES[self.config.controller_type]
 
-    def set_config(self, config: ControllerConfig) -> None:
+    def set_params(self, config: ControllerConfig) -> None:
         """Apply new parameters without a jump in the output.
 
         Gains change in place; the disturbance estimate (LADRC z3) or the integral (PID) absorbs
@@ -446,83 +195,6 @@ class AttitudeController:
             ax.set_disturbance(u0 - ax.b0 * torque_before)
         else:
             ax.integral += (torque_before - u) / ax.inertia
-
-    # --- safety state machine ----------------------------------------------------------------
-    def state_fresh(self, now_s: float) -> bool:
-        t = self._last_meas_arrival_s
-        return t is not None and (now_s - t) <= self.config.failsafe.stale_after_s + 1e-9
-
-    def arm(self, now_s: float) -> tuple[bool, str]:
-        """Arm if the state is fresh, valid and nearly level; returns (accepted, reason)."""
-        if self.mode == MODE_EMERGENCY:
-            return False, "emergency stop is latched: disarm (control/arm false) to clear it, then arm"
-        if self.mode == MODE_ARMED:
-            return True, "already armed"
-        meas = self._last_meas
-        if meas is None:
-            reason = "no valid state received yet"
-            if self._last_rejected_reason:
-                reason += f" (last input rejected: {self._last_rejected_reason})"
-            return False, reason
-        if not self.state_fresh(now_s):
-            age_ms = (now_s - self._last_meas_arrival_s) * 1e3
-            return False, (f"state is stale: last valid sample {age_ms:.0f} ms ago, limit "
-                           f"{self.config.failsafe.stale_after_s * 1e3:.0f} ms "
-                           f"({self.config.failsafe.stale_frames} frames)")
-        tilt = max(abs(meas.roll), abs(meas.pitch))
-        if tilt > self.config.arm_tilt_max_rad:
-            return False, (f"vehicle tilted {math.degrees(tilt):.1f} deg, arming allowed up to "
-                           f"{math.degrees(self.config.arm_tilt_max_rad):.1f} deg")
-        previous = self.mode
-        for i, ax in enumerate(self._axes):
-            ax.reset((meas.roll, meas.pitch, meas.yaw)[i], meas.rate_frd[i])
-            self._shapers[i].reset((meas.roll, meas.pitch, meas.yaw)[i])
-        self._alt.active = False
-        self._pos.reset()
-        self._torque_cmd = [0.0, 0.0, 0.0]
-        self._torque_req = [0.0, 0.0, 0.0]
-        if previous == MODE_FAILSAFE:
-            self._thrust_cmd = self._thrust_cmd  # keep flying from the failsafe thrust
-        self.mode = MODE_ARMED
-        self.mode_reason = "armed by operator" if previous == MODE_DISARMED else \
-            f"re-armed from {MODE_NAMES[previous]}"
-        return True, self.mode_reason
-
-    def disarm(self, reason: str = "disarmed by operator") -> None:
-        """Rotors off; clears FAILSAFE and EMERGENCY latches."""
-        self.mode = MODE_DISARMED
-        self.mode_reason = reason
-        self._thrust_cmd = 0.0
-        self._torque_cmd = [0.0, 0.0, 0.0]
-        self._alt.active = False
-
-    def emergency_stop(self, now_s: float | None = None) -> ControlOutput:
-        """Zero thrust and torque at once, latched. Returns the output to publish immediately."""
-        self.mode = MODE_EMERGENCY
-        self.mode_reason = "emergency stop"
-        self._thrust_cmd = 0.0
-        self._torque_cmd = [0.0, 0.0, 0.0]
-        self._alt.active = False
-        self._output = self._zero_output(measurement_used=False)
-        return self._output
-
-    def set_pilot_lost(self, now_s: float, lost: bool) -> None:
-        """The pilot's input stream is lost (teleop/pilot_lost). After ``failsafe.pilot_lost_s``
-        of it while ARMED the controller enters FAILSAFE (the teleop only levels the setpoint)."""
-        if not lost:
-            self._pilot_lost_since = None
-        elif self._pilot_lost_since is None:
-            self._pilot_lost_since = now_s
-
-    def _enter_failsafe(self, now_s: float, why: str) -> None:
-        self.mode = MODE_FAILSAFE
-        self.mode_reason = why
-        self.failsafe_count += 1
-        self._failsafe_start_s = now_s
-        self._failsafe_thrust0 = self._thrust_cmd
-        self._failsafe_yaw = self._axes[2].signals.z1 if isinstance(self._axes[2], LadrcAxis) \
-            else (self._last_meas.yaw if self._last_meas else 0.0)
-        self._alt.active = False
 
     # --- the step ----------------------------------------------------------------------------
     def _accept_measurement(self, m: StateSample) -> bool:
@@ -575,7 +247,11 @@ class AttitudeController:
 
     def step(self, now_s: float, measurement: StateSample | None, setpoint: Setpoint | None,
              achieved: tuple[float, np.ndarray] | None = None) -> ControlOutput:
-        """One control step at ``now_s``; see the module docstring."""
+        """One control step at ``now_s``; see the module docstring.
+
+        The phases: measurement update, the input that acted over the last interval, the
+        mode/safety state machine, the control law (references, attitude torque, thrust) and
+        the output."""
         if not math.isfinite(now_s):
             self.rejected_inputs += 1
             return self._output
@@ -583,7 +259,21 @@ class AttitudeController:
         h = 0.0 if last is None else min(max(now_s - last, 0.0), 0.1)
         self._last_step_s = now_s
         self.steps += 1
+        meas = self._take_measurement(now_s, measurement)
+        if setpoint is not None:
+            self._accept_setpoint(setpoint)
+        sp = self._setpoint
+        flying = self.mode in (MODE_ARMED, MODE_FAILSAFE)
+        applied, thrust_applied = self._applied_input(flying, achieved)
+        self._update_mode(now_s)
+        refs, ref_rates, ref_accels = self._references(h, sp)
+        torque = self._attitude_torque(h, meas, applied, refs, ref_rates, ref_accels, flying)
+        thrust, thrust_applied = self._thrust(h, now_s, sp, meas, thrust_applied)
+        return self._emit(torque, thrust, thrust_applied, meas is not None)
 
+    # --- the step's phases -------------------------------------------------------------------
+    def _take_measurement(self, now_s: float, measurement: StateSample | None) -> StateSample | None:
+        """Measurement update: the sample this step corrects with (None: predict-only)."""
         meas = None
         if measurement is not None and measurement is self._observed:
             meas = measurement              # accepted and timed by observe()
@@ -594,39 +284,25 @@ class AttitudeController:
         self._observed = None
         if meas is None:
             self.predict_only_steps += 1
-        if setpoint is not None:
-            self._accept_setpoint(setpoint)
-        sp = self._setpoint
+        return meas
 
-        flying = self.mode in (MODE_ARMED, MODE_FAILSAFE)
-        # The torque that acted over the last interval (what the ESO must be fed).
-        applied = self._torque_cmd
-        thrust_applied = self._thrust_cmd
+    def _applied_input(self, flying: bool, achieved: tuple[float, np.ndarray] | None
+                       ) -> tuple[tuple[float, ...] | list[float], float]:
+        """The torque and thrust that acted over the last interval (what the ESO must be fed):
+        the allocator's achieved wrench when given and finite, else the last demand."""
         if not flying:
-            applied, thrust_applied = (0.0, 0.0, 0.0), 0.0
-        elif achieved is not None:
+            return (0.0, 0.0, 0.0), 0.0
+        applied, thrust_applied = self._torque_cmd, self._thrust_cmd
+        if achieved is not None:
             t_a, tau_a = achieved
             if math.isfinite(t_a) and all(math.isfinite(float(v)) for v in tau_a):
-                applied = (float(tau_a[0]), float(tau_a[1]), float(tau_a[2]))
-                thrust_applied = float(t_a)
-            else:
-                self.rejected_inputs += 1
+                return (float(tau_a[0]), float(tau_a[1]), float(tau_a[2])), float(t_a)
+            self.rejected_inputs += 1
+        return applied, thrust_applied
 
-        # Safety transitions.
-        if self.mode == MODE_ARMED and not self.state_fresh(now_s):
-            fs = self.config.failsafe
-            self._enter_failsafe(now_s, f"no fresh valid state for {fs.stale_frames} frames "
-                                        f"({fs.stale_after_s * 1e3:.0f} ms)")
-        lost = self._pilot_lost_since
-        fs_cfg = self.config.failsafe
-        if self.mode == MODE_ARMED and lost is not None and fs_cfg.pilot_lost_s > 0.0 and \
-                now_s - lost >= fs_cfg.pilot_lost_s:
-            self._enter_failsafe(now_s, f"pilot lost for {fs_cfg.pilot_lost_s:g} s")
-        if self.mode == MODE_FAILSAFE and now_s - self._failsafe_start_s >= self.config.failsafe.timeout_s:
-            self.disarm("failsafe timeout: disarmed")
-            self.mode_reason = "failsafe timeout: disarmed (re-arm needs a fresh state)"
-
-        # References.
+    def _references(self, h: float, sp: Setpoint) -> tuple[tuple, tuple, tuple]:
+        """Attitude references, rates and accelerations: setpoint, position hold or failsafe
+        level, then the reference shapers."""
         roll_r, pitch_r, yaw_r, yaw_rate_r = sp.roll, sp.pitch, sp.yaw, sp.yaw_rate
         last_m = self._last_meas
         if self.mode == MODE_ARMED and sp.position_hold and last_m is not None:
@@ -634,10 +310,6 @@ class AttitudeController:
                                                sp.position_ned, last_m.yaw)
         if self.mode == MODE_FAILSAFE:
             roll_r, pitch_r, yaw_r, yaw_rate_r = 0.0, 0.0, self._failsafe_yaw, 0.0
-
-        # Attitude axes (the estimators always run, so they are warm; output only when flying).
-        y = (meas.roll, meas.pitch, meas.yaw) if meas is not None else (None, None, None)
-        rates = meas.rate_frd if meas is not None else (None, None, None)
         refs = (roll_r, pitch_r, yaw_r)
         ref_rates = (0.0, 0.0, yaw_rate_r)
         ref_accels = (0.0, 0.0, 0.0)
@@ -647,6 +319,14 @@ class AttitudeController:
             r1, d1, a1 = sh[1].update(h, pitch_r, 0.0)
             r2, d2, a2 = sh[2].update(h, yaw_r, yaw_rate_r)
             refs, ref_rates, ref_accels = (r0, r1, r2), (d0, d1, d2), (a0, a1, a2)
+        return refs, ref_rates, ref_accels
+
+    def _attitude_torque(self, h: float, meas: StateSample | None, applied, refs, ref_rates,
+                         ref_accels, flying: bool) -> list[float]:
+        """The control law of the three axes (the estimators always run, so they are warm;
+        output only when flying), limited per axis."""
+        y = (meas.roll, meas.pitch, meas.yaw) if meas is not None else (None, None, None)
+        rates = meas.rate_frd if meas is not None else (None, None, None)
         lim = self.config.torque_limit_n_m
         torque = [0.0, 0.0, 0.0]
         age = meas.age_s if meas is not None else 0.0
@@ -664,9 +344,14 @@ class AttitudeController:
                 u = ax.update(h, y[i], applied[i], refs[i], ref_rates[i], rates[i], ref_accels[i])
             self._torque_req[i] = u
             torque[i] = min(max(u, -lim[i]), lim[i])
+        return torque
 
-        # Thrust.
+    def _thrust(self, h: float, now_s: float, sp: Setpoint, meas: StateSample | None,
+                thrust_applied: float) -> tuple[float, float]:
+        """Thrust: direct, altitude hold (bumpless start) or the failsafe ramp; also returns the
+        applied thrust the altitude hold started from."""
         thrust = 0.0
+        last_m = self._last_meas
         if self.mode == MODE_ARMED:
             if sp.thrust_mode == THRUST_ALTITUDE and last_m is not None:
                 tilt_cos = math.cos(last_m.roll) * math.cos(last_m.pitch)
@@ -689,8 +374,11 @@ class AttitudeController:
             target = min(self._failsafe_thrust0, fs.thrust_fraction * self.vehicle.hover_thrust_n)
             frac = 1.0 if fs.ramp_s <= 0.0 else min((now_s - self._failsafe_start_s) / fs.ramp_s, 1.0)
             thrust = self._failsafe_thrust0 + (target - self._failsafe_thrust0) * frac
-        thrust = min(max(thrust, 0.0), self.config.thrust_max_n)
+        return min(max(thrust, 0.0), self.config.thrust_max_n), thrust_applied
 
+    def _emit(self, torque: list[float], thrust: float, thrust_applied: float,
+              measurement_used: bool) -> ControlOutput:
+        """The output: zero unless flying; remembered as the demand that acts next."""
         if self.mode not in (MODE_ARMED, MODE_FAILSAFE):
             torque = [0.0, 0.0, 0.0]
             thrust = 0.0
@@ -698,7 +386,7 @@ class AttitudeController:
         self._thrust_cmd = thrust
         self._output = ControlOutput(
             thrust, np.array(torque), self.mode, self._snapshot(thrust_applied),
-            self._last_meas.stamp_s if self._last_meas is not None else math.nan, meas is not None)
+            self._last_meas.stamp_s if self._last_meas is not None else math.nan, measurement_used)
         return self._output
 
     # --- outputs -----------------------------------------------------------------------------
