@@ -9,8 +9,10 @@ actuator lags, payloads, magnets, mocap emulation at 120 Hz with latency and noi
 :class:`core.allocation.actuator_allocator.Allocator` and
 :class:`core.payload.slot_manager.SlotManager` (balance/capacity checks, slot suggestions,
 hit-and-hold duties).
-The controller steps on every mocap frame at its arrival and on a 200 Hz tick between frames, fed
-the allocator's achieved wrench, as in the node graph.
+The loop is core.sim.closed_loop.ClosedLoop: every emulated mocap frame goes through the real
+mocap pipeline (core.mocap.mocap_ingest.MocapPipeline: rates and velocity as mocap_ingest
+publishes them); the controller steps on every state at its arrival and on a 200 Hz tick between
+states, fed the allocator's achieved wrench, as in the node graph.
 
 Prints, per controller, the per-attach peak deviation and recovery time and the IAE, then the
 ratios PID / LADRC (goal: LADRC at least 2x better). Then the same flight again with the mocap
@@ -172,6 +174,16 @@ def fly(sc: S.Scenario, controller_type: str, control_rate_hz: float = 200.0,
             continue
     if stages:
         stages[-1][2] = sim.time()
+    evaluate(sc, res, logs, stages, attaches, sim, mgr, vehicle)
+    if sc.expect == "refused" and not refused_expected:
+        res.failures.append("no placement was refused")
+    return res, summary(res, logs, controller_type, sim.time())
+
+
+def evaluate(sc: S.Scenario, res: M.Results, logs: list[ClosedLoopLog],
+             stages: list, attaches: list, sim: Simulator, mgr: SlotManager, vehicle) -> None:
+    """Per-stage axis metrics and per-attach metrics of a flown scenario into ``res``; checked
+    against the scenario's criteria."""
     t = np.concatenate([lg.time_s for lg in logs])
     refa = np.concatenate([lg.reference for lg in logs])
     meas = np.stack([np.concatenate([lg.roll for lg in logs]),
@@ -190,10 +202,18 @@ def fly(sc: S.Scenario, controller_type: str, control_rate_hz: float = 200.0,
             max_vane_torque_n_m=vehicle.vane.max_torque_n_m, mass_true_kg=mass,
             mass_estimated_kg=est, vane_authority_predicted=pred, held=keep))
     res.check(sc.criteria)
-    if sc.expect == "refused" and not refused_expected:
-        res.failures.append("no placement was refused")
+
+
+def summary(res: M.Results, logs: list[ClosedLoopLog], controller_type: str,
+            sim_time_s: float) -> dict:
+    """The run info main() compares: IAEs, attach peaks and recoveries."""
+    t = np.concatenate([lg.time_s for lg in logs])
+    refa = np.concatenate([lg.reference for lg in logs])
+    meas = np.stack([np.concatenate([lg.roll for lg in logs]),
+                     np.concatenate([lg.pitch for lg in logs]),
+                     np.concatenate([lg.yaw for lg in logs])], axis=1)
     err = M.tracking_error(refa, meas)
-    info = dict(controller=controller_type, sim_time_s=sim.time(),
+    return dict(controller=controller_type, sim_time_s=sim_time_s,
                 iae_total_deg_s=math.degrees(sum(M.iae(t, err[:, k]) for k in range(3))),
                 iae_attach_deg_s=sum(a.iae_deg_s for a in res.attaches),
                 peak_attach_deg=max((a.peak_deviation_deg for a in res.attaches), default=math.nan),
@@ -201,7 +221,6 @@ def fly(sc: S.Scenario, controller_type: str, control_rate_hz: float = 200.0,
                 if res.attaches else math.nan,
                 mean_recovery_s=float(np.mean([a.recovery_s for a in res.attaches]))
                 if res.attaches else math.nan)
-    return res, info
 
 
 def main() -> int:
