@@ -3,6 +3,6 @@ controller (``attitude_controller``, wrapped by the attitude_controller node) wi
 (``controller_config``), inputs and outputs (``controller_io``) and mode/safety state machine
 (``safety``), and the teleop mapping (``teleop``, wrapped by the teleop node).
 
-May import: ``core.util``, ``core.allocation`` (the controller holds an allocator and the
-actuator model for its torque limits and the ESO's actuator lag).
+May import: ``core.util``, ``core.allocation`` (allowed for the actuator model; nothing here
+uses it since the roll-axis loop moved to the simulator package).
 """

@@ -43,6 +43,7 @@ from ..mocap.mocap_ingest import FilterParams, HealthParams, MocapPipeline, Pose
 from ..payload.slot_manager import EsoSample, SlotManager
 from ..util import frames as F
 from .mocap_emulator import MocapFrame
+from .roll_axis import RollAxisPlant
 from .sim import Simulator
 
 MEASUREMENTS = ("mocap", "truth")
@@ -90,10 +91,14 @@ SetpointSource = Setpoint | Callable[[float], Setpoint]
 
 
 class ClosedLoop:
-    """Simulator + mocap pipeline + controller + allocator (+ slot manager), see module docstring."""
+    """Simulator + mocap pipeline + controller + allocator (+ slot manager), see module docstring.
 
-    def __init__(self, sim: Simulator, controller: AttitudeController, allocator: Allocator, *,
-                 config: LoopConfig = LoopConfig(), slot_manager: SlotManager | None = None) -> None:
+    ``sim`` is the 6-DOF :class:`.sim.Simulator` or the reduced :class:`.roll_axis.RollAxisPlant`
+    (mocap measurement only; no loads, so no slot manager)."""
+
+    def __init__(self, sim: Simulator | RollAxisPlant, controller: AttitudeController,
+                 allocator: Allocator, *, config: LoopConfig = LoopConfig(),
+                 slot_manager: SlotManager | None = None) -> None:
         self.sim = sim
         self.controller = controller
         self.allocator = allocator
