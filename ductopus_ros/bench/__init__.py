@@ -1,9 +1,11 @@
 """The project's benchmarks: one module each, run as ``python -m ductopus_ros.bench.<name>``.
 
-``scripts/bench`` runs every module here (or the named ones) one after the other and writes the
-figures to ``bench/results.md`` (each one's full output to ``bench/<name>.log``). Benchmarks are
-not tests: they print figures measured on this machine (percentiles, ratios, CPU shares), and the
-README quotes them.
+``scripts/bench`` (``python -m ductopus_ros.bench``, :mod:`.__main__`) runs every module here (or
+the named ones) one after the other and writes the figures to ``output/bench/results.md`` (each
+one's full output to ``output/bench/<name>.log``); ``--publish`` also writes the results page
+``docs/benchmark-results.md``. Benchmarks are not tests: they print figures measured on this
+machine (percentiles, ratios, CPU shares); the documentation links the results page rather than
+copying figures.
 
 * ``control``  LADRC vs the PID baseline on the roll-axis model; ``--graph``: controller latency
 * ``graph``    the demo graph on a 2-core budget: CPU per process and per message, latency
