@@ -31,7 +31,7 @@ os.environ.pop("ROS_STATIC_PEERS", None)
 import pytest  # noqa: E402
 
 from ductopus_ros.tools import launcher  # noqa: E402
-from harness import NodeProcess, RosPeer  # noqa: E402
+from harness import NodeProcess, RosPeer, StateSource  # noqa: E402
 
 
 @pytest.fixture
@@ -43,12 +43,15 @@ def peer():
 
 @pytest.fixture
 def procs():
-    """Node processes started by a test; any still running at the end are stopped."""
+    """Node processes started by a test; any still running at the end are stopped (and any state
+    source, harness.StateSource, the test left running)."""
     started: list[NodeProcess] = []
     yield started
     for n in started:
         if n.running():
             n.stop()
+    for source in list(StateSource.live):
+        source.stop()
 
 
 PROCESS_FIXTURES = ("peer", "procs")

@@ -12,7 +12,10 @@ and a run-specific ROS_DOMAIN_ID before anything imports rclpy.
 """
 from __future__ import annotations
 
+import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -64,6 +67,67 @@ class NodeProcess(launcher.NodeProcess):
         assert code in CLEAN_EXITS, (
             f"{self.exe} exited with {code} on SIGINT:\n{self.log()[-4000:]}")
         assert "Traceback" not in self.log(), f"{self.exe} logged a traceback:\n{self.log()[-4000:]}"
+
+
+class StateSource:
+    """A level, valid AttitudeState stream (the mocap stand-in) from a process of its own,
+    ``test/state_source.py``: the test process's own threads and subscriptions can hold up a
+    stream published from it for longer than the controller's 3-frame stale limit.
+
+    ``stamps`` holds ``(sec, nanosec)`` of every state sent, ``last_publish`` the CLOCK_MONOTONIC
+    time of the newest, both read from the source's output."""
+
+    def __init__(self, rate_hz: float = 120.0, stamp_age_s: float = 0.0, msg_age_s: float = 0.0,
+                 yaw_rad: float = 0.0, setpoint_thrust: float | None = None) -> None:
+        self.cmd = [sys.executable, str(ROOT / "test" / "state_source.py"), "--rate", str(rate_hz),
+                    "--stamp-age", str(stamp_age_s), "--msg-age", str(msg_age_s),
+                    "--yaw", str(yaw_rad)]
+        if setpoint_thrust is not None:
+            self.cmd += ["--setpoint-thrust", str(setpoint_thrust)]
+        self.stamps: list[tuple[int, int]] = []
+        self.last_publish = 0.0
+        self.popen: subprocess.Popen | None = None
+        self._reader: threading.Thread | None = None
+
+    #: sources still running: the ``procs`` fixture stops them when a test ends (also on failure)
+    live: "set[StateSource]" = set()
+
+    def running(self) -> bool:
+        return self.popen is not None and self.popen.poll() is None
+
+    def start(self) -> "StateSource":
+        StateSource.live.add(self)
+        self.popen = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, text=True,
+                                      env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        wait_until(lambda: self.stamps, 30.0, what="the state source's first state")
+        return self
+
+    def _read(self) -> None:
+        assert self.popen is not None and self.popen.stdout is not None
+        for line in self.popen.stdout:
+            sec, nsec, mono = line.split()
+            self.stamps.append((int(sec), int(nsec)))
+            self.last_publish = float(mono)
+
+    def count(self) -> int:
+        return len(self.stamps)
+
+    def stop(self) -> None:
+        if self.popen is None:
+            return
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGINT)
+            try:
+                self.popen.wait(5.0)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(5.0)
+        if self._reader is not None:
+            self._reader.join(2.0)
+        self.popen = None
+        StateSource.live.discard(self)
 
 
 class RosPeer:

@@ -3,70 +3,26 @@ emergency stop, bad input, bad parameters, a killed controller."""
 from __future__ import annotations
 
 import math
-import threading
 import time
 
 import pytest
-from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, AttitudeState, EsoState
+from ductopus_interfaces.msg import ActuatorCommand, AttitudeSetpoint, EsoState
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 from std_srvs.srv import SetBool, Trigger
 
 from ductopus_ros import names
 from ductopus_ros.core.util.stamps import stamp_to_s
-from harness import CONFIG, NodeProcess, wait_until
+from harness import CONFIG, NodeProcess, StateSource, wait_until
 
 STATE_RATE_HZ = 120.0
 
 
-class StateStream:
-    """Publishes a level, valid AttitudeState at 120 Hz from a thread (the mocap stand-in), and a
+def _stream(setpoint: bool = True, stamp_age_s: float = 0.0, msg_age_s: float = 0.0) -> StateSource:
+    """A level, valid AttitudeState at 120 Hz (the mocap stand-in, a process of its own) and a
     hover setpoint at 12 Hz (a setpoint source such as teleop or the scenario runner)."""
-
-    def __init__(self, peer, setpoint: bool = True, stamp_age_s: float = 0.0,
-                 msg_age_s: float = 0.0) -> None:
-        self.peer = peer
-        self.stamp_age_s = stamp_age_s      # header stamps this far in the past (a late sample)
-        self.msg_age_s = msg_age_s          # the message's own age field (capture -> publish)
-        self.pub = peer.publisher(AttitudeState, names.STATE, names.QOS_STREAM)
-        self.sp_pub = peer.publisher(AttitudeSetpoint, names.SETPOINT, names.QOS_RELIABLE) \
-            if setpoint else None
-        self.setpoint = _hover_setpoint()
-        self.stamps: list = []
-        self.last_publish = 0.0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        period = 1.0 / STATE_RATE_HZ
-        deadline = time.monotonic()
-        while not self._stop.is_set():
-            m = AttitudeState()
-            now_ns = self.peer.node.get_clock().now().nanoseconds
-            stamp_ns = now_ns - int(self.stamp_age_s * 1e9)
-            m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-            m.header.frame_id = "ned"
-            m.orientation.w = 1.0
-            m.position.z = -1.0
-            m.tracking_valid = True
-            m.age = self.msg_age_s
-            # recorded before it is sent: the controller can answer it before this thread runs
-            # again, and the test then looks the answer's source stamp up in this list
-            self.stamps.append(m.header.stamp)
-            self.pub.publish(m)
-            self.last_publish = time.monotonic()
-            if self.sp_pub is not None and len(self.stamps) % 10 == 1:
-                self.sp_pub.publish(self.setpoint)
-            deadline += period
-            self._stop.wait(max(deadline - time.monotonic(), 0.0))
-
-    def start(self) -> "StateStream":
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
+    return StateSource(STATE_RATE_HZ, stamp_age_s=stamp_age_s, msg_age_s=msg_age_s,
+                       setpoint_thrust=_hover_setpoint().thrust if setpoint else None)
 
 
 @pytest.fixture
@@ -121,19 +77,26 @@ def test_arm_refused_without_fresh_state(peer, graph) -> None:
 
 def test_arm_accepted_with_state_streaming_and_commands_trace_the_state(peer, graph) -> None:
     _, _, acts, esos, sp_pub = graph
-    stream = StateStream(peer).start()
+    stream = _stream().start()
     try:
         sp_pub.publish(_hover_setpoint())
         _arm(peer, esos)
         # (a stalled state stream on a loaded box can put the controller in FAILSAFE for a while,
         # whose thrust ramps down: look for a command carrying the setpoint's thrust)
+        # source_stamp carries the stamp of the state sample behind each command through
+        # wrench -> command. Commands from before the first state step after arming carry their
+        # own time instead (no sample behind them yet), so look from the first traced one on.
+        def sent(m) -> bool:
+            return (m.source_stamp.sec, m.source_stamp.nanosec) in set(list(stream.stamps))
+
         armed = acts.wait_for(lambda m: m.armed and m.rotor_speed[0] > 500.0
-                              and abs(m.thrust_requested - 15.6) < 1e-9, 10,
-                              "armed command at hover speed")
+                              and abs(m.thrust_requested - 15.6) < 1e-9 and sent(m), 10,
+                              "armed command at hover speed traced to a sent state")
         assert armed.thrust_achieved == pytest.approx(15.6, rel=1e-6)
-        sent = {(s.sec, s.nanosec) for s in list(stream.stamps)}
-        # source_stamp carries the state sample's stamp through wrench -> command
-        assert (armed.source_stamp.sec, armed.source_stamp.nanosec) in sent
+        i = acts.messages.index(armed)
+        later = acts.wait_count(i + 60, 10)[i:i + 60]
+        # the source prints a stamp before publishing it; its pipe may be read a moment later
+        wait_until(lambda: all(sent(m) for m in later), 5.0, what="every later command traced")
     finally:
         stream.stop()
 
@@ -147,7 +110,7 @@ def test_commands_at_the_idle_rate_on_the_ground_and_one_per_state_plus_ticks_wh
     # period - at most one tick per 8.3 ms state interval, where a fixed 200 Hz tick on top of
     # the states would make 200 predict-only steps a second (1.7 per state).
     _, _, acts, esos, sp_pub = graph
-    stream = StateStream(peer).start()
+    stream = _stream().start()
 
     def counters_over(seconds: float) -> tuple[float, float]:
         first = esos.wait_for(lambda m: True, 10, "an ESO sample")
@@ -179,7 +142,7 @@ def test_commands_at_the_idle_rate_on_the_ground_and_one_per_state_plus_ticks_wh
 
 def test_stopping_the_state_stream_enters_failsafe_within_the_configured_frames(peer, graph) -> None:
     _, _, acts, esos, sp_pub = graph
-    stream = StateStream(peer).start()
+    stream = _stream().start()
     sp_pub.publish(_hover_setpoint())
     _arm(peer, esos)
     acts.wait_for(lambda m: m.armed, 10, "armed command")
@@ -200,7 +163,7 @@ def test_stopping_the_state_stream_enters_failsafe_within_the_configured_frames(
 
 def test_emergency_stop_zeroes_the_next_rotor_command_and_latches(peer, graph) -> None:
     _, _, acts, esos, sp_pub = graph
-    stream = StateStream(peer).start()
+    stream = _stream().start()
     try:
         sp_pub.publish(_hover_setpoint())
         _arm(peer, esos)
@@ -227,7 +190,7 @@ def test_emergency_stop_zeroes_the_next_rotor_command_and_latches(peer, graph) -
 
 def test_nan_setpoint_does_not_reach_actuator_commands(peer, graph) -> None:
     _, _, acts, esos, sp_pub = graph
-    stream = StateStream(peer).start()
+    stream = _stream().start()
     try:
         sp_pub.publish(_hover_setpoint())
         _arm(peer, esos)
@@ -237,7 +200,7 @@ def test_nan_setpoint_does_not_reach_actuator_commands(peer, graph) -> None:
             bad = _hover_setpoint(math.nan if k % 2 else 15.6)
             bad.roll = math.inf if k % 3 == 0 else 0.05
             sp_pub.publish(bad)
-            stream.setpoint = bad
+            time.sleep(0.01)   # paced: a burst can overflow the controller's setpoint queue
         acts.wait_count(60)
         for m in acts.messages:
             values = list(m.rotor_speed) + list(m.vane_angle) + [
@@ -275,7 +238,7 @@ def test_bad_parameter_rejected_over_the_parameter_service(peer, graph) -> None:
 
 def test_killed_controller_makes_the_allocator_zero_the_rotors(peer, graph) -> None:
     ctl, alloc, acts, esos, sp_pub = graph
-    stream = StateStream(peer).start()
+    stream = _stream().start()
     try:
         sp_pub.publish(_hover_setpoint())
         _arm(peer, esos)
@@ -310,7 +273,7 @@ def test_sample_age_is_measured_from_the_stamps_and_foreign_clocks_are_counted(p
     # message's own age field (6 ms) is used instead.
     from diagnostic_msgs.msg import DiagnosticArray
     diag = peer.collect(DiagnosticArray, names.DIAGNOSTICS, 10)
-    stream = StateStream(peer, stamp_age_s=0.020).start()
+    stream = _stream(stamp_age_s=0.020).start()
     try:
         kv = _controller_diag(diag, 0, lambda kv: kv.get("sample_age_p50_ms", "n/a") != "n/a"
                               and kv.get("sample_age_unusable") == "0", 20, "ages in diagnostics")
@@ -320,7 +283,7 @@ def test_sample_age_is_measured_from_the_stamps_and_foreign_clocks_are_counted(p
         stream.stop()
     # another clock 1000 s ahead (the stamps stay newer than the ones seen so far, so the
     # samples are accepted and the controller can be armed)
-    late = StateStream(peer, stamp_age_s=-1000.0, msg_age_s=0.006).start()
+    late = _stream(stamp_age_s=-1000.0, msg_age_s=0.006).start()
     try:
         # armed, so that every state is stepped (on the ground the idle tick takes 10 a second):
         # freshness works on the message's age too, so arming is accepted
@@ -352,7 +315,7 @@ def test_opt_in_events_executor_runs_the_control_chain(peer, procs) -> None:
     alloc.wait_discoverable(peer, 60)
     acts = peer.collect(ActuatorCommand, names.ACTUATORS, names.QOS_STREAM)
     esos = peer.collect(EsoState, names.ESO, names.QOS_STREAM)
-    stream = StateStream(peer).start()
+    stream = _stream().start()
     try:
         _arm(peer, esos)
         acts.wait_for(lambda m: m.armed and min(m.rotor_speed) > 100.0, 20, "rotors spinning")

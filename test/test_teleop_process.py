@@ -2,14 +2,13 @@
 and the lost-pilot flag out."""
 from __future__ import annotations
 
-import math
 import os
 import threading
 import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from ductopus_interfaces.msg import AttitudeSetpoint, AttitudeState
+from ductopus_interfaces.msg import AttitudeSetpoint
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
@@ -18,7 +17,7 @@ from std_msgs.msg import Bool
 from std_srvs.srv import SetBool
 
 from ductopus_ros import names
-from harness import CONFIG, NodeProcess, wait_until
+from harness import CONFIG, NodeProcess, StateSource, wait_until
 
 ARM, DISARM, KILL = 0, 1, 4
 
@@ -109,32 +108,6 @@ def test_joy_maps_to_limited_setpoint_and_timeout_levels_it_with_lost_flag(peer,
     node.stop_clean(20.0)
 
 
-class StateStream:
-    """A mocap stand-in: a level, valid vehicle state at 100 Hz (1 m up, yaw 0.4 rad)."""
-
-    def __init__(self, peer) -> None:
-        self.peer = peer
-        self.pub = peer.publisher(AttitudeState, names.STATE, names.QOS_STREAM)
-        self.timer = peer.node.create_timer(0.01, self._tick)
-        self.count = 0
-
-    def _tick(self) -> None:
-        m = AttitudeState()
-        m.header.stamp = self.peer.node.get_clock().now().to_msg()
-        m.header.frame_id = "ned"
-        m.orientation.w = math.cos(0.2)
-        m.orientation.z = math.sin(0.2)
-        m.yaw = 0.4
-        m.position.z = -1.0
-        m.tracking_valid = True
-        m.frame_number = self.count
-        self.count += 1
-        self.pub.publish(m)
-
-    def stop(self) -> None:
-        self.timer.cancel()
-
-
 def _arm_answers(ctrl) -> list[str]:
     return [line for line in ctrl.log().splitlines() if "arm request True:" in line]
 
@@ -152,7 +125,8 @@ def test_arm_and_kill_switches_reach_the_real_attitude_controller(peer, procs):
     the sticks' thrust reaches its wrench output."""
     wrench = peer.collect(WrenchStamped, names.WRENCH, names.QOS_STREAM)
     lost = peer.collect(Bool, names.PILOT_LOST, names.QOS_LATCHED)
-    state = StateStream(peer)
+    # a mocap stand-in in a process of its own: level, valid, 1 m up, yaw 0.4 rad, 120 Hz
+    state = StateSource(120.0, yaw_rad=0.4).start()
     ctrl = NodeProcess("attitude_controller", params_files=[CONFIG / "attitude_controller.yaml"],
                        params={"failsafe.pilot_lost_s": 1.0})
     procs.append(ctrl.start())
