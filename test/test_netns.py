@@ -155,6 +155,10 @@ def test_ground_vehicle_split_over_veth_and_link_cut_triggers_then_clears_failsa
         r = probe.ask("arm 10")
         assert r["ok"], f"re-arm after the link came back was refused: {r}"
         assert probe.ask(f"wait_mode {EsoState.MODE_ARMED} 5")["ok"]
+        # steady streaming again after the restore (and the ground recorder, whose discovery of
+        # mocap_ingest's publisher took up to ~2 s in loaded runs, has it in the bag by now)
+        rates = probe.ask("watch 2.0")
+        assert rates["state_hz"] > 60 and rates["eso_hz"] > 50, rates
     finally:
         if probe:
             probe.close()
@@ -164,6 +168,7 @@ def test_ground_vehicle_split_over_veth_and_link_cut_triggers_then_clears_failsa
     from rosbags.highlevel import AnyReader
     with AnyReader([bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-    # 2 s of steady flight at least, less what the recorder needs to discover each topic
+    # 2 s of steady flight after the restore at least (the first 2 s may fall before the recorder
+    # has discovered a publisher)
     assert counts.get("/" + names.ESO, 0) > 100, counts
     assert counts.get("/" + names.STATE, 0) > 60, counts
