@@ -295,9 +295,24 @@ def cpu_part(out: Path, seconds: float) -> dict:
 
 
 # ----------------------------------------------------------------------------- part 2
+def weigh_like_the_chain() -> str:
+    """This process's Motive and board ends stand in for hardware, as the sim does in the demo
+    graph: give it the chain's CPU weight (nice, and its autogroup's) when permitted. At nice 0
+    beside a chain at -5 its NatNet thread was held up past the 3-frame stale limit."""
+    nice = GraphOptions.chain_nice
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+        with open("/proc/self/autogroup", "w") as f:
+            f.write(str(nice))
+    except OSError as exc:
+        return f"nice {nice} not permitted ({exc.strerror}): the ends run at nice 0"
+    return f"the ends at nice {nice}"
+
+
 def latency_part(out: Path, seconds: float) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
+    log(f"[latency] {weigh_like_the_chain()}")
     graph = Graph(GraphOptions(out_dir=out, record=False, nodes=CHAIN, control_rate_hz=CONTROL_HZ,
                                mocap_rate_hz=MOCAP_HZ, chain_rt_priority=0))
     res: dict = {"phases": {}, "errors": []}
