@@ -8,6 +8,7 @@ machine (percentiles, ratios, CPU shares); the documentation links the results p
 copying figures.
 
 * ``control``  LADRC vs the PID baseline on the roll-axis model; ``--graph``: controller latency
+* ``first_setup``  ``scripts/setup`` on a fresh clone of HEAD, timed (goal <= 90 s)
 * ``graph``    the demo graph on a 2-core budget: CPU per process and per message, latency
 * ``mavlink``  the MAVLink bridge: command latency and sustained frame rate
 * ``mocap``    mocap_ingest: ingest latency and CPU share at high mocap rates
