@@ -74,14 +74,17 @@ class StateSource:
     ``test/state_source.py``: the test process's own threads and subscriptions can hold up a
     stream published from it for longer than the controller's 3-frame stale limit.
 
-    ``stamps`` holds ``(sec, nanosec)`` of every state sent, ``last_publish`` the CLOCK_MONOTONIC
+    It streams once ``min_subscribers`` subscriptions of ``state`` have matched its publisher
+    (``start()`` returns after the first state). ``stamps`` holds ``(sec, nanosec)`` of every state
+    sent, ``last_publish`` the CLOCK_MONOTONIC
     time of the newest, both read from the source's output."""
 
     def __init__(self, rate_hz: float = 120.0, stamp_age_s: float = 0.0, msg_age_s: float = 0.0,
-                 yaw_rad: float = 0.0, setpoint_thrust: float | None = None) -> None:
+                 yaw_rad: float = 0.0, setpoint_thrust: float | None = None,
+                 min_subscribers: int = 1) -> None:
         self.cmd = [sys.executable, str(ROOT / "test" / "state_source.py"), "--rate", str(rate_hz),
                     "--stamp-age", str(stamp_age_s), "--msg-age", str(msg_age_s),
-                    "--yaw", str(yaw_rad)]
+                    "--yaw", str(yaw_rad), "--min-subscribers", str(min_subscribers)]
         if setpoint_thrust is not None:
             self.cmd += ["--setpoint-thrust", str(setpoint_thrust)]
         self.stamps: list[tuple[int, int]] = []

@@ -3,7 +3,8 @@
     python test/state_source.py [--rate 120] [--stamp-age S] [--msg-age S] [--yaw RAD]
                                 [--setpoint-thrust N]
 
-Publishes a level, valid AttitudeState on ``state`` at ``--rate`` Hz to absolute deadlines (and,
+Once ``--min-subscribers`` subscriptions of ``state`` are matched, publishes a level, valid
+AttitudeState on it at ``--rate`` Hz to absolute deadlines (and,
 with ``--setpoint-thrust``, a THRUST_DIRECT hover setpoint every 10th state), and prints one line
 per state, ``<stamp sec> <stamp nanosec> <CLOCK_MONOTONIC s>``, flushed, so the test knows what
 was sent and when. Stops on SIGINT / SIGTERM.
@@ -36,6 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--msg-age", type=float, default=0.0, help="the message's own age field")
     ap.add_argument("--setpoint-thrust", type=float, default=None)
     ap.add_argument("--yaw", type=float, default=0.0, help="heading (rad), level attitude")
+    ap.add_argument("--min-subscribers", type=int, default=1,
+                    help="stream only once this many subscriptions of `state` are matched (the "
+                         "node under test), waiting up to 30 s; 0: at once")
     opts = ap.parse_args(argv)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -56,6 +60,14 @@ def main(argv: list[str] | None = None) -> int:
     m.position.z = -1.0
     m.tracking_valid = True
     m.age = opts.msg_age
+    # A new participant is discovered within 0.2-3 s here; states sent before the node under test
+    # has matched this publisher are lost, and a test arming on the first ones it gets would see a
+    # stream that starts in bursts. Wait for the match, and a moment for the other side.
+    deadline = time.monotonic() + 30.0
+    while pub.get_subscription_count() < opts.min_subscribers and time.monotonic() < deadline \
+            and not stop.is_set():
+        stop.wait(0.02)
+    stop.wait(0.3)
     period = 1.0 / opts.rate
     offset_ns = int(opts.stamp_age * 1e9)
     deadline = time.monotonic()

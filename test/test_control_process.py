@@ -285,6 +285,10 @@ def test_sample_age_is_measured_from_the_stamps_and_foreign_clocks_are_counted(p
     # samples are accepted and the controller can be armed)
     late = _stream(stamp_age_s=-1000.0, msg_age_s=0.006).start()
     try:
+        # the controller sees the foreign-clock stream before it is asked to arm on it
+        _controller_diag(diag, len(diag.messages),
+                         lambda kv: int(kv.get("sample_age_unusable", 0)) >= 5, 20,
+                         "the first foreign-clock stamps counted")
         # armed, so that every state is stepped (on the ground the idle tick takes 10 a second):
         # freshness works on the message's age too, so arming is accepted
         _arm(peer, graph[3])

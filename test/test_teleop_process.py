@@ -126,7 +126,7 @@ def test_arm_and_kill_switches_reach_the_real_attitude_controller(peer, procs):
     wrench = peer.collect(WrenchStamped, names.WRENCH, names.QOS_STREAM)
     lost = peer.collect(Bool, names.PILOT_LOST, names.QOS_LATCHED)
     # a mocap stand-in in a process of its own: level, valid, 1 m up, yaw 0.4 rad, 120 Hz
-    state = StateSource(120.0, yaw_rad=0.4).start()
+    state = StateSource(120.0, yaw_rad=0.4, min_subscribers=0).start()   # before the nodes start
     ctrl = NodeProcess("attitude_controller", params_files=[CONFIG / "attitude_controller.yaml"],
                        params={"failsafe.pilot_lost_s": 1.0})
     procs.append(ctrl.start())
