@@ -13,8 +13,6 @@ import re
 import subprocess
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 README_MAX_LINES = 300
 
@@ -79,11 +77,20 @@ def broken_links(path: Path) -> list[str]:
     return problems
 
 
+#: generated or local folders, not the repository's content (what .gitignore leaves out)
+UNTRACKED_DIRS = {".git", ".venv", "build", "install", "log", "output", "__pycache__",
+                  ".ruff_cache", ".pytest_cache"}
+
+
 def tracked_text_files() -> list[Path]:
+    """The repository's files: ``git ls-files``, or, outside a git checkout (an unpacked
+    archive), every file except the generated folders - never a skip."""
     try:
         out = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True)
     except (OSError, subprocess.CalledProcessError):
-        pytest.skip("not a git checkout")
+        return [p for p in ROOT.rglob("*") if p.is_file()
+                and not UNTRACKED_DIRS.intersection(p.relative_to(ROOT).parts)
+                and p.name != "env.sh"]
     files = []
     for name in out.stdout.decode().split("\0"):
         path = ROOT / name
